@@ -1,0 +1,1 @@
+"""Camera intrinsics and poses: calibration files, pose files, COLMAP."""

@@ -1,0 +1,98 @@
+"""CLI commands of the capture stage: ``capture``, ``info`` (and, with live capture,
+``devices``)."""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+
+import typer
+from pydantic import ValidationError
+
+from capture.errors import EvhdrError, user_errors
+
+
+class Device(str, Enum):
+    sim = "sim"
+    replay = "replay"
+    davis = "davis"
+
+
+def register(app: typer.Typer) -> None:
+    app.command("capture")(capture_cmd)
+    app.command("info")(info_cmd)
+
+
+@user_errors
+def capture_cmd(
+    device: Device = typer.Option(..., "--device", help="sim, replay or davis"),
+    output: Path = typer.Option(..., "--output", "-o", help="the .aedat4 to write"),
+    input: Path | None = typer.Option(None, "--input", help="replay: the recording to read"),
+    duration: str | None = typer.Option(None, help="e.g. 2s, 500ms (sim default 2s)"),
+    start: str | None = typer.Option(None, help="replay: start, counted from the first timestamp"),
+    preset: str = typer.Option("over-exposed", help="sim: over-exposed, blur, under-exposed"),
+    scene: str = typer.Option("desk", help="sim: built-in scene"),
+    resolution: str = typer.Option("346x260", help="sim: WIDTHxHEIGHT"),
+    seed: int = typer.Option(0, help="sim: random seed"),
+    crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5 or smooth"),
+    exposure: str | None = typer.Option(None, help="sim: exposure, e.g. 10ms (preset's if unset)"),
+    gt: Path | None = typer.Option(None, help="sim: ground-truth folder (<output stem>_gt)"),
+) -> None:
+    """Record a DAVIS346C, replay a recording, or simulate one with ground truth."""
+    from capture.units import parse_duration_us, parse_resolution
+
+    if device is Device.sim:
+        from capture.sim.config import SimConfig
+        from capture.sim.record import record_simulation
+
+        w, h = parse_resolution(resolution)
+        try:
+            cfg = SimConfig(
+                preset=preset,
+                scene=scene,
+                width=w,
+                height=h,
+                seed=seed,
+                crf=crf,
+                duration_s=parse_duration_us(duration or "2s") * 1e-6,
+                exposure_us=parse_duration_us(exposure, "exposure") if exposure else None,
+            )
+        except ValidationError as exc:
+            raise EvhdrError(_first_error(exc)) from None
+        sim, gt_dir = record_simulation(cfg, output, gt)
+        rec = sim.recording
+        typer.echo(
+            f"wrote {output}: {rec.n_frames} frames, {len(rec.events)} events; "
+            f"ground truth in {gt_dir}"
+        )
+        return
+    if device is Device.replay:
+        from capture.live import replay_to_file
+
+        if input is None:
+            raise EvhdrError("--device replay needs --input RECORDING.aedat4.")
+        replay_to_file(input, output, start, duration)
+        return
+    from capture.davis import capture_davis
+
+    capture_davis(output, duration)
+
+
+@user_errors
+def info_cmd(
+    recording: Path = typer.Argument(..., help="an .aedat4 recording"),
+    as_json: bool = typer.Option(False, "--json", help="print JSON instead of text"),
+) -> None:
+    """Print what is in a recording: camera, resolution, streams, duration, rates."""
+    from capture.aedat4 import read_aedat4
+    from capture.info import format_summary, summarize
+
+    s = summarize(read_aedat4(recording))
+    typer.echo(json.dumps(s, indent=1) if as_json else format_summary(s))
+
+
+def _first_error(exc: ValidationError) -> str:
+    e = exc.errors()[0]
+    loc = ".".join(str(p) for p in e["loc"])
+    return f"setting {loc}: {e['msg']}."

@@ -1,0 +1,73 @@
+"""What a user wants to know about a recording before processing it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capture.recording import Recording
+
+
+def summarize(rec: Recording) -> dict:
+    """Plain-data summary of a recording (durations in seconds, rates per second)."""
+    t0, t1 = rec.time_range_us()
+    duration = (t1 - t0) * 1e-6
+    streams = [
+        s
+        for s, present in (
+            ("events", rec.has_events),
+            ("frames", rec.has_frames),
+            ("imu", len(rec.imu) > 0),
+            ("triggers", len(rec.triggers) > 0),
+        )
+        if present
+    ]
+    out = {
+        "camera": rec.camera_name,
+        "serial": rec.serial,
+        "resolution": f"{rec.width}x{rec.height}",
+        "pixel_arrangement": rec.pixel_arrangement,
+        "streams": streams,
+        "start_us": t0,
+        "duration_s": round(duration, 6),
+        "frames": rec.n_frames,
+        "events": int(len(rec.events)),
+        "imu_samples": int(len(rec.imu)),
+    }
+    if rec.n_frames > 1:
+        out["frame_rate_hz"] = round(1e6 / float(np.median(np.diff(rec.frame_t_us))), 3)
+    if rec.has_frames:
+        out["exposure_us"] = [int(rec.frame_exposure_us.min()), int(rec.frame_exposure_us.max())]
+        out["frame_dtype"] = str(rec.frames.dtype)
+    if rec.has_events and duration > 0:
+        out["event_rate_per_s"] = round(len(rec.events) / duration, 1)
+        out["positive_fraction"] = round(float(np.mean(rec.events["p"] > 0)), 4)
+    return out
+
+
+def format_summary(s: dict) -> str:
+    lines = [
+        f"camera          {s['camera']}" + (f" (serial {s['serial']})" if s["serial"] else ""),
+        f"resolution      {s['resolution']}, pixel arrangement {s['pixel_arrangement']}",
+        f"streams         {', '.join(s['streams']) or 'none'}",
+        f"duration        {s['duration_s']:.3f} s",
+        f"frames          {s['frames']}"
+        + (f" at {s['frame_rate_hz']:.2f} fps" if "frame_rate_hz" in s else ""),
+    ]
+    if "exposure_us" in s:
+        lo, hi = s["exposure_us"]
+        lines.append(
+            f"exposure        {lo / 1000:.3f} ms"
+            if lo == hi
+            else f"exposure        {lo / 1000:.3f} - {hi / 1000:.3f} ms"
+        )
+    lines.append(
+        f"events          {s['events']}"
+        + (
+            f" ({s['event_rate_per_s'] / 1e6:.3f} Mev/s, "
+            f"{100 * s['positive_fraction']:.1f}% positive)"
+            if "event_rate_per_s" in s
+            else ""
+        )
+    )
+    lines.append(f"imu samples     {s['imu_samples']}")
+    return "\n".join(lines)

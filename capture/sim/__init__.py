@@ -1,0 +1,1 @@
+"""A simulated DAVIS346C: procedural scenes, handheld trajectories, frames and colour events."""

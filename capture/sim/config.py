@@ -1,0 +1,73 @@
+"""Settings of the simulated DAVIS346C, validated on load; presets match the paper's three
+datasets."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+PRESETS = ("over-exposed", "blur", "under-exposed", "none")
+
+
+class SimConfig(BaseModel):
+    """Every setting of one simulated recording (all written to the ground truth's meta.json)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scene: str = Field("desk", description="built-in scene: desk, studio, calibration-board")
+    preset: Literal["over-exposed", "blur", "under-exposed", "none"] = Field(
+        "over-exposed", description="exposure / motion preset (the paper's three datasets)"
+    )
+    duration_s: float = Field(2.0, gt=0, le=60, description="recording length, seconds")
+    width: int = Field(346, ge=16, le=1280, description="sensor width, pixels")
+    height: int = Field(260, ge=12, le=960, description="sensor height, pixels")
+    fov_deg: float = Field(70.0, gt=10, lt=150, description="horizontal field of view, degrees")
+    distortion: tuple[float, float, float, float] = Field(
+        (0.0, 0.0, 0.0, 0.0), description="OpenCV k1, k2, p1, p2 of the simulated lens"
+    )
+    fps: float = Field(25.0, gt=0, le=200, description="frame rate, frames per second")
+    exposure_us: int | None = Field(None, gt=0, description="exposure; None = the preset's")
+    alternate_exposure: float = Field(
+        1.0, gt=0, description="every odd frame's exposure is multiplied by this (HDR-NeRF input)"
+    )
+    gain: float | None = Field(None, gt=0, description="sensor gain; None = the preset's")
+    crf: Literal["gamma2.2", "gamma5", "smooth"] = Field("gamma2.2", description="response")
+    read_noise: float = Field(0.002, ge=0, description="read noise, std in normalised exposure")
+    full_well: float = Field(4000.0, gt=0, description="shot noise: electrons at saturation")
+    mosaic_frames: bool = Field(
+        True, description="frames pass through the RGGB mosaic and OpenCV demosaicing"
+    )
+    speed: float | None = Field(None, gt=0, description="trajectory speed; None = the preset's")
+    shake_rad: float | None = Field(None, ge=0, description="hand shake, radians; None = preset's")
+    render_hz: float | None = Field(
+        None, gt=0, description="log-intensity sampling rate for events; None = the preset's"
+    )
+    theta: float = Field(0.3, gt=0, description="mean contrast threshold (log units)")
+    theta_sigma: float = Field(0.03, ge=0, description="per-pixel threshold spread (log units)")
+    refractory_us: float = Field(100.0, ge=0, description="refractory period, microseconds")
+    noise_rate_hz: float = Field(0.1, ge=0, description="background activity per pixel, Hz")
+    start_us: int = Field(1_700_000_000_000_000, ge=0, description="first timestamp, us")
+    seed: int = Field(0, description="random seed; the output is deterministic for a seed")
+
+    def resolved(self) -> dict:
+        """Preset defaults filled in: exposure_us, gain, speed, render_hz."""
+        p = {
+            "over-exposed": dict(
+                exposure_us=10_000, gain=1.0, speed=1.0, shake_rad=0.003, render_hz=200.0
+            ),
+            "blur": dict(exposure_us=30_000, gain=0.12, speed=2.5, shake_rad=0.05, render_hz=600.0),
+            "under-exposed": dict(
+                exposure_us=600, gain=1.0, speed=1.0, shake_rad=0.003, render_hz=200.0
+            ),
+            "none": dict(exposure_us=2_500, gain=1.0, speed=1.0, shake_rad=0.003, render_hz=200.0),
+        }[self.preset]
+        for k in p:
+            v = getattr(self, k)
+            if v is not None:
+                p[k] = v
+        if self.preset == "under-exposed" and self.read_noise == 0.002:
+            p["read_noise"] = 0.006
+        else:
+            p["read_noise"] = self.read_noise
+        return p

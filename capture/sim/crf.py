@@ -1,0 +1,32 @@
+"""Camera response functions of the simulated sensor.
+
+An LDR value is f(x) with x the normalised exposure: x = gain * wb[c] * R * dt / X_WHITE
+(R linear radiance, dt exposure in seconds); f maps [0, 1] to [0, 1] and clips above 1."""
+
+from __future__ import annotations
+
+import numpy as np
+
+X_WHITE = 0.004  # radiance * seconds that saturates a channel at gain 1
+WHITE_BALANCE = (1.0, 0.92, 1.1)  # per-channel (R, G, B) sensitivity
+CRFS = ("gamma2.2", "gamma5", "smooth")
+
+
+def apply_crf(name: str, x: np.ndarray) -> np.ndarray:
+    """Normalised exposure (>= 0) -> LDR value in [0, 1]."""
+    x = np.clip(x, 0.0, 1.0)
+    if name == "gamma2.2":
+        return x ** (1 / 2.2)
+    if name == "gamma5":
+        return x ** (1 / 5)
+    if name == "smooth":  # a smooth non-gamma curve: an S-shaped film-like response
+        a = 3.5
+        y = (1 - np.exp(-a * x)) / (1 - np.exp(-a))
+        return 0.85 * y + 0.15 * (3 * x**2 - 2 * x**3)
+    raise ValueError(f"unknown CRF {name!r}; choose one of {CRFS}")
+
+
+def crf_table(name: str, gain: float, ln_exposure: np.ndarray) -> np.ndarray:
+    """[N, 3] LDR values per channel for ln(R * dt) values (dt in seconds)."""
+    e = np.exp(ln_exposure)[:, None]
+    return apply_crf(name, gain * np.asarray(WHITE_BALANCE)[None, :] * e / X_WHITE)

@@ -1,0 +1,102 @@
+"""ESIM / v2e-style colour event generation.
+
+Each pixel fires on the log of its own RGGB channel. Between two renders the log intensity is
+taken as linear in time, so crossing times are interpolated inside the render interval. Every
+pixel has its own positive and negative contrast threshold, drawn once around theta. A pixel is
+refractory for ``refractory_us`` after an event: an event that follows the pixel's previous
+crossing sooner than that is dropped (its reference level still moves, as on the sensor).
+Background-activity noise adds Poisson events of random polarity."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from capture.recording import EVENT_DTYPE
+
+LOG_EPS = 1e-3  # radiance floor inside the log (the photoreceptor's dark current)
+
+
+def log_intensity(radiance_c: np.ndarray) -> np.ndarray:
+    """Radiance of each pixel's own channel -> log intensity the pixel compares."""
+    return np.log(radiance_c.astype(np.float64) + LOG_EPS)
+
+
+class EventGenerator:
+    """Feed it (time, per-pixel log intensity) in time order; collect events with ``events()``."""
+
+    def __init__(
+        self,
+        log0: np.ndarray,  # H x W log intensity at t0
+        t0_us: float,
+        rng: np.random.Generator,
+        theta: float = 0.3,
+        theta_sigma: float = 0.03,
+        refractory_us: float = 100.0,
+    ) -> None:
+        self.h, self.w = log0.shape
+        n = log0.size
+        self.ref = log0.ravel().copy()
+        self.last = np.full(n, t0_us - 1e9)
+        self.t = t0_us
+        self.log = log0.ravel().copy()
+        self.cp = np.clip(rng.normal(theta, theta_sigma, n), 0.05, None)
+        self.cn = np.clip(rng.normal(theta, theta_sigma, n), 0.05, None)
+        self.refractory = refractory_us
+        self._chunks: list[np.ndarray] = []
+
+    def step(self, t_us: float, log: np.ndarray) -> None:
+        log = log.ravel()
+        d = log - self.ref
+        n_up = np.floor(np.maximum(d, 0) / self.cp).astype(np.int64)
+        n_dn = np.floor(np.maximum(-d, 0) / self.cn).astype(np.int64)
+        for n, c, sign in ((n_up, self.cp, 1), (n_dn, self.cn, -1)):
+            pix = np.nonzero(n)[0]
+            if len(pix) == 0:
+                continue
+            counts = n[pix]
+            rep = np.repeat(pix, counts)
+            k = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts) + 1
+            level = self.ref[rep] + sign * k * c[rep]
+            slope = log[rep] - self.log[rep]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = np.where(slope != 0, (level - self.log[rep]) / slope, 1.0)
+            times = self.t + np.clip(frac, 0, 1) * (t_us - self.t)
+            ev = np.zeros(len(rep), EVENT_DTYPE)
+            ev["t"] = np.round(times).astype(np.int64)
+            ev["x"] = rep % self.w
+            ev["y"] = rep // self.w
+            ev["p"] = sign
+            self._chunks.append(self._refractory(ev, rep, times))
+            self.ref[pix] += sign * counts * c[pix]
+        self.t = t_us
+        self.log = log.copy()
+
+    def _refractory(self, ev: np.ndarray, rep: np.ndarray, times: np.ndarray) -> np.ndarray:
+        prev = np.empty_like(times)
+        prev[0] = self.last[rep[0]]
+        same = rep[1:] == rep[:-1]
+        prev[1:] = np.where(same, times[:-1], self.last[rep[1:]])
+        keep = times - prev >= self.refractory
+        last_idx = np.r_[np.nonzero(~same)[0], len(rep) - 1]
+        self.last[rep[last_idx]] = times[last_idx]
+        return ev[keep]
+
+    def events(self) -> np.ndarray:
+        """All events so far, sorted by time."""
+        if not self._chunks:
+            return np.zeros(0, EVENT_DTYPE)
+        ev = np.concatenate(self._chunks)
+        return ev[np.argsort(ev["t"], kind="stable")]
+
+
+def background_activity(
+    rng: np.random.Generator, w: int, h: int, t0_us: int, t1_us: int, rate_hz: float
+) -> np.ndarray:
+    """Poisson noise events: ``rate_hz`` per pixel, uniform in time, random polarity."""
+    n = rng.poisson(rate_hz * w * h * (t1_us - t0_us) * 1e-6)
+    ev = np.zeros(n, EVENT_DTYPE)
+    ev["t"] = rng.integers(t0_us, t1_us, n)
+    ev["x"] = rng.integers(0, w, n)
+    ev["y"] = rng.integers(0, h, n)
+    ev["p"] = rng.choice(np.array([-1, 1], np.int8), n)
+    return ev[np.argsort(ev["t"], kind="stable")]

@@ -1,0 +1,240 @@
+"""The simulated DAVIS346C: one function from settings to a Recording plus ground truth.
+
+Ground-truth folder format (docs/ground-truth.md): transforms.json (nerfstudio convention,
+camera-to-world in OpenGL axes, per-frame timestamp_us and exposure_us), hdr/<timestamp_us>.exr
+(sharp linear radiance at each exposure start), crf.csv (ln_exposure,r,g,b), meta.json."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calibrate.camera import Camera, camera_rays
+from capture.exr import write_exr
+from capture.recording import IMU_DTYPE, Recording, channel_map
+from capture.sim.config import SimConfig
+from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table
+from capture.sim.events import EventGenerator, background_activity, log_intensity
+from capture.sim.scene import Scene, build_scene
+from capture.sim.trajectory import HandheldTrajectory, opencv_to_opengl
+
+
+@dataclass
+class Simulation:
+    recording: Recording
+    camera: Camera
+    poses: np.ndarray  # N x 4 x 4 camera-to-world (OpenCV axes) at each frame's exposure start
+    hdr: np.ndarray  # N x H x W x 3 float32 sharp radiance at each exposure start
+    config: SimConfig
+    scene: Scene
+
+
+def make_camera(cfg: SimConfig) -> Camera:
+    fx = 0.5 * cfg.width / math.tan(math.radians(cfg.fov_deg) / 2)
+    return Camera(cfg.width, cfg.height, fx, fx, cfg.width / 2, cfg.height / 2, *cfg.distortion)
+
+
+class Renderer:
+    """Renders the scene's radiance seen by the simulated camera at any time."""
+
+    def __init__(self, scene: Scene, cam: Camera, traj: HandheldTrajectory) -> None:
+        self.scene, self.cam, self.traj = scene, cam, traj
+        self.rays = camera_rays(cam).reshape(-1, 3)
+
+    def __call__(self, t_s: float) -> np.ndarray:
+        """H x W x 3 float32 linear radiance at t_s seconds from the start."""
+        c2w = self.traj.pose(t_s)
+        d = self.rays @ c2w[:3, :3].T
+        rgb, _ = self.scene.render(c2w[:3, 3], d)
+        return rgb.reshape(self.cam.height, self.cam.width, 3)
+
+
+def simulate(cfg: SimConfig) -> Simulation:
+    """Render a recording (frames + events + IMU) and its ground truth. Deterministic."""
+    p = cfg.resolved()
+    rng = np.random.default_rng(cfg.seed)
+    scene = _scene(cfg)
+    cam = make_camera(cfg)
+    traj = HandheldTrajectory(
+        np.asarray(scene.camera_centre),
+        np.asarray(scene.look_at),
+        cfg.duration_s,
+        speed=p["speed"],
+        shake_rad=p["shake_rad"],
+        seed=cfg.seed,
+    )
+    render = Renderer(scene, cam, traj)
+    chan = channel_map(cam.width, cam.height, "RGGB")
+    rows, cols = np.indices(chan.shape)
+
+    def own_channel(rgb: np.ndarray) -> np.ndarray:
+        return rgb[rows, cols, chan]
+
+    # events: sample log intensity at render_hz, interpolate crossings in between
+    n_steps = max(2, int(math.ceil(cfg.duration_s * p["render_hz"])))
+    times = np.linspace(0.0, cfg.duration_s, n_steps + 1)
+    t_us = cfg.start_us + times * 1e6
+    gen = EventGenerator(
+        log_intensity(own_channel(render(0.0))),
+        t_us[0],
+        rng,
+        cfg.theta,
+        cfg.theta_sigma,
+        cfg.refractory_us,
+    )
+    for ts, tu in zip(times[1:], t_us[1:], strict=True):
+        gen.step(tu, log_intensity(own_channel(render(float(ts)))))
+    end_us = cfg.start_us + int(round(cfg.duration_s * 1e6))
+    noise = background_activity(rng, cam.width, cam.height, cfg.start_us, end_us, cfg.noise_rate_hz)
+    events = np.concatenate([gen.events(), noise])
+    events = events[np.argsort(events["t"], kind="stable")]
+
+    # frames: the mean radiance over each exposure through the CRF, noise and 8-bit quantisation
+    starts, exposures = _frame_schedule(cfg, p["exposure_us"])
+    frames, hdr, poses = [], [], []
+    for start, exp_us in zip(starts, exposures, strict=True):
+        t0 = (start - cfg.start_us) * 1e-6
+        dt = exp_us * 1e-6
+        n_sub = max(2, int(math.ceil(dt * p["render_hz"])))
+        mean = np.mean([render(t0 + (k + 0.5) * dt / n_sub) for k in range(n_sub)], axis=0)
+        frames.append(_expose(mean, dt, p["gain"], p["read_noise"], cfg, own_channel, rng))
+        hdr.append(render(t0))
+        poses.append(traj.pose(t0))
+    rec = Recording(
+        camera_name="DAVIS346C_SIM00000",
+        serial="SIM00000",
+        width=cam.width,
+        height=cam.height,
+        pixel_arrangement="RGGB",
+        frames=np.stack(frames),
+        frame_t_us=starts,
+        frame_exposure_us=exposures,
+        events=events,
+        imu=_imu(traj, cfg),
+    )
+    return Simulation(rec, cam, np.stack(poses), np.stack(hdr), cfg, scene)
+
+
+def _scene(cfg: SimConfig) -> Scene:
+    if cfg.scene == "calibration-board":
+        from capture.sim.board import build_board_scene
+
+        return build_board_scene(cfg.seed)
+    return build_scene(cfg.scene, cfg.seed)
+
+
+def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exposure starts (us) at the frame rate, 1 ms after the first timestamp, and durations."""
+    period = 1e6 / cfg.fps
+    starts, exps = [], []
+    k = 0
+    while True:
+        e = int(round(exposure_us * (cfg.alternate_exposure if k % 2 else 1.0)))
+        s = cfg.start_us + 1000 + int(round(k * period))
+        if s + e > cfg.start_us + cfg.duration_s * 1e6:
+            break
+        starts.append(s)
+        exps.append(e)
+        k += 1
+    if not starts:
+        raise ValueError("duration too short for one frame at this frame rate and exposure")
+    return np.array(starts, np.int64), np.array(exps, np.int64)
+
+
+def _expose(mean_rgb, dt_s, gain, read_noise, cfg: SimConfig, own_channel, rng) -> np.ndarray:
+    """Mean radiance H x W x 3 over the exposure -> uint8 BGR frame."""
+    x = gain * np.asarray(WHITE_BALANCE, np.float32) * mean_rgb * dt_s / X_WHITE
+    if cfg.mosaic_frames:
+        x = own_channel(x)
+    sigma = np.sqrt(np.maximum(x, 0) / cfg.full_well + read_noise**2)
+    x = x + rng.normal(0, 1, x.shape) * sigma
+    ldr = np.round(apply_crf(cfg.crf, x) * 255).astype(np.uint8)
+    if cfg.mosaic_frames:
+        return cv2.cvtColor(ldr, cv2.COLOR_BayerBG2BGR)
+    return ldr[..., ::-1].copy()
+
+
+def _imu(traj: HandheldTrajectory, cfg: SimConfig, rate_hz: float = 200.0) -> np.ndarray:
+    """IMU samples: gyro from the trajectory's rotation rate (deg/s, camera axes), accelerometer
+    = gravity in camera axes (g)."""
+    n = int(cfg.duration_s * rate_hz)
+    out = np.zeros(n, IMU_DTYPE)
+    h = 1.0 / rate_hz
+    for i in range(n):
+        t = i * h
+        R0, R1 = traj.pose(t)[:3, :3], traj.pose(t + h)[:3, :3]
+        rel = R0.T @ R1
+        w = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]]) / 2
+        out[i]["t"] = cfg.start_us + int(round(t * 1e6))
+        out[i]["gyro"] = np.degrees(w / h)
+        out[i]["acc"] = R0.T @ np.array([0.0, 0.0, -1.0])
+        out[i]["temperature"] = 35.0
+    return out
+
+
+def write_ground_truth(sim: Simulation, folder: str | Path) -> Path:
+    """Write the ground-truth folder; written to a temporary folder, then renamed."""
+    folder = Path(folder)
+    tmp = folder.with_name(folder.name + ".part")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "hdr").mkdir(parents=True)
+    rec, cam = sim.recording, sim.camera
+    frames = []
+    for img, c2w, t, e in zip(
+        sim.hdr, sim.poses, rec.frame_t_us, rec.frame_exposure_us, strict=True
+    ):
+        name = f"hdr/{int(t)}.exr"
+        write_exr(tmp / name, img)
+        frames.append(
+            {
+                "file_path": name,
+                "transform_matrix": opencv_to_opengl(c2w).tolist(),
+                "timestamp_us": int(t),
+                "exposure_us": int(e),
+            }
+        )
+    transforms = {
+        "camera_model": "OPENCV",
+        "fl_x": cam.fx,
+        "fl_y": cam.fy,
+        "cx": cam.cx,
+        "cy": cam.cy,
+        "w": cam.width,
+        "h": cam.height,
+        "k1": cam.k1,
+        "k2": cam.k2,
+        "p1": cam.p1,
+        "p2": cam.p2,
+        "frames": frames,
+    }
+    (tmp / "transforms.json").write_text(json.dumps(transforms, indent=1))
+    p = sim.config.resolved()
+    ln_e = np.linspace(-14.0, 0.0, 281)
+    table = crf_table(sim.config.crf, p["gain"], ln_e)
+    with (tmp / "crf.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["ln_exposure", "r", "g", "b"])
+        for le, row in zip(ln_e, table, strict=True):
+            w.writerow([f"{le:.4f}"] + [f"{v:.6f}" for v in row])
+    meta = {
+        "simulator": "evhdr DAVIS346C simulator",
+        "settings": sim.config.model_dump(),
+        "resolved": p,
+        "seed": sim.config.seed,
+        "x_white": X_WHITE,
+        "white_balance": list(WHITE_BALANCE),
+        "scene_aabb": [list(v) for v in sim.scene.aabb],
+        "exposure_unit": "ln_exposure = ln(radiance * exposure seconds)",
+    }
+    (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+    if folder.exists():
+        shutil.rmtree(folder)
+    tmp.rename(folder)
+    return folder

@@ -1,0 +1,18 @@
+"""The root ``evhdr`` command; each stage's package adds its own commands."""
+
+from __future__ import annotations
+
+import typer
+
+from capture.cli import register as register_capture
+
+app = typer.Typer(
+    help="evhdr: HDR radiance fields from a DAVIS346C colour event camera (EvHDR-NeRF).",
+    pretty_exceptions_enable=False,
+    no_args_is_help=True,
+    add_completion=False,
+)
+register_capture(app)
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,127 @@
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from capture.aedat4 import partial_path, read_aedat4, write_aedat4
+from capture.errors import EvhdrError
+from capture.recording import EVENT_DTYPE, IMU_DTYPE, Recording
+
+
+def test_round_trip_keeps_everything(small_sim, tmp_path):
+    rec = small_sim["sim"].recording
+    back = read_aedat4(small_sim["path"])
+    assert back.camera_name == rec.camera_name
+    assert (back.width, back.height, back.pixel_arrangement) == (rec.width, rec.height, "RGGB")
+    assert np.array_equal(back.events, rec.events)
+    assert np.array_equal(back.frames, rec.frames)
+    assert np.array_equal(back.frame_t_us, rec.frame_t_us)
+    assert np.array_equal(back.frame_exposure_us, rec.frame_exposure_us)
+    assert np.array_equal(back.imu["t"], rec.imu["t"])
+    assert np.allclose(back.imu["gyro"], rec.imu["gyro"], atol=1e-4)
+    assert not partial_path(small_sim["path"]).exists()
+
+
+def test_sixteen_bit_frames_keep_depth(tmp_path):
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 65535, (2, 6, 8, 3), dtype=np.uint16)
+    ev = np.zeros(1, EVENT_DTYPE)
+    ev["t"], ev["p"] = 7, 1
+    rec = Recording(
+        "DAVIS346C_2",
+        8,
+        6,
+        frames=frames,
+        frame_t_us=[0, 10],
+        frame_exposure_us=[5, 5],
+        events=ev,
+        imu=np.zeros(0, IMU_DTYPE),
+    )
+    back = read_aedat4(write_aedat4(rec, tmp_path / "r16.aedat4"))
+    assert back.frames.dtype == np.uint16
+    assert np.array_equal(back.frames, frames)
+
+
+def test_mosaic_frame_is_demosaiced_rggb(tmp_path):
+    # a one-channel RGGB mosaic of a pure red scene must come back red in BGR order
+    h, w = 8, 10
+    mosaic = np.zeros((h, w), np.uint8)
+    mosaic[0::2, 0::2] = 200  # R sites
+    rec = Recording(
+        "DAVIS346C_3", w, h, frames=mosaic[None, :, :, None], frame_t_us=[0], frame_exposure_us=[10]
+    )
+    back = read_aedat4(write_aedat4(rec, tmp_path / "m.aedat4"))
+    centre = back.frames[0, 2:-2, 2:-2].reshape(-1, 3).mean(0)  # B, G, R
+    assert centre[2] > 150 and centre[0] < 20 and centre[1] < 20
+    assert cv2.COLOR_BayerBG2BGR is not None
+
+
+@pytest.mark.parametrize(
+    "case", ["missing", "folder", "empty", "not_aedat4", "truncated", "truncated_header"]
+)
+def test_bad_files_give_one_clear_error(case, tiny_sim_path, tmp_path):
+    data = tiny_sim_path.read_bytes()
+    path = tmp_path / f"{case}.aedat4"
+    expected = {
+        "missing": "no such file",
+        "folder": "is a folder",
+        "empty": "the file is empty",
+        "not_aedat4": "not an AEDAT4 recording",
+        "truncated": "damaged or truncated",
+        "truncated_header": "damaged or truncated",
+    }[case]
+    if case == "folder":
+        path.mkdir()
+    elif case == "empty":
+        path.write_bytes(b"")
+    elif case == "not_aedat4":
+        path.write_bytes(b"PK\x03\x04 this is a zip file")
+    elif case == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif case == "truncated_header":
+        path.write_bytes(data[:200])
+    with pytest.raises(EvhdrError) as err:
+        read_aedat4(path)
+    msg = str(err.value)
+    assert str(path) in msg and expected in msg
+    assert "Traceback" not in msg and "\n" not in msg
+
+
+def test_missing_streams_named(tmp_path):
+    only_events = Recording("DAVIS346C_4", 4, 4, events=np.zeros(3, EVENT_DTYPE))
+    p = write_aedat4(only_events, tmp_path / "ev.aedat4")
+    with pytest.raises(EvhdrError, match="no frame stream"):
+        read_aedat4(p, need_frames=True)
+    only_frames = Recording(
+        "DAVIS346C_5",
+        4,
+        4,
+        frames=np.zeros((1, 4, 4, 3), np.uint8),
+        frame_t_us=[0],
+        frame_exposure_us=[1],
+    )
+    p = write_aedat4(only_frames, tmp_path / "fr.aedat4")
+    with pytest.raises(EvhdrError, match="no event stream"):
+        read_aedat4(p, need_events=True)
+
+
+def test_corrupt_block_does_not_hang(tiny_sim_path, tmp_path):
+    data = bytearray(tiny_sim_path.read_bytes())
+    rng = np.random.default_rng(0)
+    mid = len(data) // 2
+    data[mid : mid + 4000] = rng.integers(0, 256, 4000, dtype=np.uint8).tobytes()
+    path = tmp_path / "corrupt.aedat4"
+    path.write_bytes(bytes(data))
+    t = time.monotonic()
+    try:
+        read_aedat4(path, timeout_s=20)
+    except EvhdrError as exc:
+        assert str(path) in str(exc)
+    assert time.monotonic() - t < 25
+
+
+def test_watchdog_stops_a_reader_that_takes_too_long(small_sim):
+    # a reader stuck in dv-processing is killed at the deadline with a clear message
+    with pytest.raises(EvhdrError, match="did not finish within"):
+        read_aedat4(small_sim["path"], timeout_s=0.01)

@@ -1,0 +1,66 @@
+import json
+
+from typer.testing import CliRunner
+
+from evhdr.cli import app
+
+runner = CliRunner()
+
+
+def test_capture_sim_then_info(tmp_path):
+    out = tmp_path / "r.aedat4"
+    res = runner.invoke(
+        app,
+        [
+            "capture",
+            "--device",
+            "sim",
+            "--output",
+            str(out),
+            "--duration",
+            "300ms",
+            "--resolution",
+            "40x30",
+            "--seed",
+            "1",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert out.exists() and (tmp_path / "r_gt" / "transforms.json").exists()
+    res = runner.invoke(app, ["info", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(res.output)
+    assert info["resolution"] == "40x30" and info["pixel_arrangement"] == "RGGB"
+    assert info["streams"][:2] == ["events", "frames"] and info["frames"] == 8
+    assert info["exposure_us"] == [10_000, 10_000] and abs(info["frame_rate_hz"] - 25) < 0.01
+    text = runner.invoke(app, ["info", str(out)]).output
+    assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text
+
+
+def test_info_on_a_bad_file_is_one_line_without_traceback(tmp_path):
+    bad = tmp_path / "bad.aedat4"
+    bad.write_text("hello")
+    res = runner.invoke(app, ["info", str(bad)])
+    assert res.exit_code == 1
+    assert "not an AEDAT4 recording" in res.output and "Traceback" not in res.output
+
+
+def test_bad_option_values_are_named(tmp_path):
+    res = runner.invoke(
+        app,
+        [
+            "capture",
+            "--device",
+            "sim",
+            "--output",
+            str(tmp_path / "x.aedat4"),
+            "--duration",
+            "two seconds",
+        ],
+    )
+    assert res.exit_code == 1 and "is not a duration" in res.output
+    res = runner.invoke(
+        app,
+        ["capture", "--device", "sim", "--output", str(tmp_path / "x.aedat4"), "--preset", "sunny"],
+    )
+    assert res.exit_code == 1 and "preset" in res.output

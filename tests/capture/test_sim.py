@@ -1,0 +1,94 @@
+import json
+
+import numpy as np
+
+from capture.aedat4 import read_aedat4
+from capture.exr import read_exr
+from capture.recording import channel_map
+from capture.sim.config import SimConfig
+from capture.sim.events import LOG_EPS
+from capture.sim.simulate import simulate
+from capture.sim.trajectory import opengl_to_opencv
+
+
+def test_recording_counts_timestamps_exposures(small_sim):
+    cfg = small_sim["config"]
+    back = read_aedat4(small_sim["path"], need_frames=True, need_events=True)
+    period = 1e6 / cfg.fps
+    assert back.n_frames == int((cfg.duration_s * 1e6 - 1000 - 10_000) // period) + 1
+    assert np.allclose(np.diff(back.frame_t_us), period, atol=1)
+    assert np.all(back.frame_exposure_us == cfg.resolved()["exposure_us"])
+    t = back.events["t"]
+    assert np.all(np.diff(t) >= 0)
+    assert t[0] >= cfg.start_us and t[-1] < cfg.start_us + cfg.duration_s * 1e6
+    assert set(np.unique(back.events["p"]).tolist()) == {-1, 1}
+    assert back.events["x"].max() < cfg.width and back.events["y"].max() < cfg.height
+    assert back.frames.shape == (back.n_frames, cfg.height, cfg.width, 3)
+
+
+def test_events_agree_with_ground_truth_log_radiance(small_sim):
+    sim, cfg = small_sim["sim"], small_sim["config"]
+    rec = sim.recording
+    chan = channel_map(cfg.width, cfg.height)
+    rows, cols = np.indices(chan.shape)
+    corrs = []
+    for i in range(0, rec.n_frames - 1, 3):
+        a, b = rec.frame_t_us[i], rec.frame_t_us[i + 1]
+        ev = rec.events[(rec.events["t"] >= a) & (rec.events["t"] < b)]
+        count = np.zeros(chan.shape)
+        np.add.at(count, (ev["y"], ev["x"]), ev["p"])
+        la = np.log(sim.hdr[i][rows, cols, chan] + LOG_EPS)
+        lb = np.log(sim.hdr[i + 1][rows, cols, chan] + LOG_EPS)
+        truth = (lb - la) / cfg.theta
+        keep = (sim.hdr[i][rows, cols, chan] > 0.01) & (np.abs(truth) > 0.5)
+        corrs.append(np.corrcoef(count[keep], truth[keep])[0, 1])
+    corr = float(np.mean(corrs))
+    print(f"event count vs GT log-radiance difference / theta: correlation {corr:.3f}")
+    assert corr > 0.9
+
+
+def test_deterministic_for_a_seed():
+    cfg = SimConfig(width=32, height=24, duration_s=0.2, seed=5)
+    a, b = simulate(cfg).recording, simulate(cfg).recording
+    assert np.array_equal(a.events, b.events) and np.array_equal(a.frames, b.frames)
+    c = simulate(cfg.model_copy(update={"seed": 6})).recording
+    assert not np.array_equal(a.frames, c.frames)
+
+
+def test_radiance_spans_three_decades_and_saturates(small_sim):
+    sim = small_sim["sim"]
+    lo, hi = np.percentile(sim.hdr, [1, 99.9])
+    assert hi / lo > 1000
+    assert np.mean(sim.recording.frames >= 254) > 0.02  # the over-exposed preset clips
+
+
+def test_ground_truth_folder_format(small_sim):
+    gt, sim = small_sim["gt"], small_sim["sim"]
+    tr = json.loads((gt / "transforms.json").read_text())
+    for k in ("camera_model", "fl_x", "fl_y", "cx", "cy", "w", "h", "k1", "k2", "p1", "p2"):
+        assert k in tr
+    assert len(tr["frames"]) == sim.recording.n_frames
+    f0 = tr["frames"][0]
+    assert f0["timestamp_us"] == sim.recording.frame_t_us[0]
+    assert f0["exposure_us"] == sim.recording.frame_exposure_us[0]
+    assert np.allclose(opengl_to_opencv(np.array(f0["transform_matrix"])), sim.poses[0])
+    assert np.array_equal(read_exr(gt / f0["file_path"]), sim.hdr[0])
+    crf = np.loadtxt(gt / "crf.csv", delimiter=",", skiprows=1)
+    assert crf.shape[1] == 4 and np.all(np.diff(crf[:, 1:], axis=0) >= 0)
+    meta = json.loads((gt / "meta.json").read_text())
+    assert meta["seed"] == 3 and meta["settings"]["width"] == 96
+
+
+def test_blur_preset_frames_are_blurred():
+    sharp = simulate(SimConfig(width=96, height=72, duration_s=0.3, preset="none", seed=2))
+    blur = simulate(SimConfig(width=96, height=72, duration_s=0.3, preset="blur", seed=2))
+
+    def sharpness(f):
+        g = f.astype(float).mean(-1)
+        return np.mean(np.abs(np.diff(g, axis=1))) / g.mean()
+
+    ratio = np.mean([sharpness(f) for f in blur.recording.frames[1:]]) / np.mean(
+        [sharpness(f) for f in sharp.recording.frames[1:]]
+    )
+    print(f"blur / sharp gradient energy: {ratio:.2f}")
+    assert ratio < 0.9
