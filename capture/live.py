@@ -12,6 +12,7 @@ import json
 import signal
 import threading
 import time
+from bisect import bisect_left
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -86,7 +87,7 @@ class RecordingSource:
             if delay > 0:
                 time.sleep(delay)
         r = self.rec
-        i, j = np.searchsorted(r.events["t"], [a, b])
+        i, j = bisect_left(r.events["t"], a), bisect_left(r.events["t"], b)
         fsel = np.nonzero((r.frame_t_us >= a) & (r.frame_t_us < b))[0]
         chunk = Chunk(
             events=r.events[i:j],

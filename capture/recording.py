@@ -11,6 +11,7 @@ Conventions (stated once, used everywhere):
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -115,7 +116,7 @@ class Recording:
     def window(self, start_us: int, end_us: int) -> Recording:
         """Events with t in [start_us, end_us) and the frames whose exposure starts in it."""
         t = self.events["t"]
-        a, b = np.searchsorted(t, [start_us, end_us], side="left")
+        a, b = bisect_left(t, start_us), bisect_left(t, end_us)  # no copy of the t column
         keep = (self.frame_t_us >= start_us) & (self.frame_t_us < end_us)
         return Recording(
             camera_name=self.camera_name,

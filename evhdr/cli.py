@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from capture.cli import register as register_capture
+from reconstruct.cli import register as register_slice
 
 app = typer.Typer(
     help="evhdr: HDR radiance fields from a DAVIS346C colour event camera (EvHDR-NeRF).",
@@ -13,6 +14,7 @@ app = typer.Typer(
     add_completion=False,
 )
 register_capture(app)
+register_slice(app)
 
 if __name__ == "__main__":
     app()

@@ -1,0 +1,1 @@
+"""Event slicing by frame timestamps and the HDF5 training dataset."""

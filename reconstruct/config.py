@@ -1,0 +1,26 @@
+"""Settings of the slicing stage, validated on load."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class SliceConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    theta: float = Field(0.3, gt=0, description="contrast threshold used for E_exp (log units)")
+    pair_steps: list[int] = Field(
+        [1], min_length=1, description="inter-frame pairs i -> i+k for each k listed (frames)"
+    )
+    noise_filter: Literal["none", "refractory", "background-activity"] = Field(
+        "none", description="event filter before slicing"
+    )
+    refractory_us: int = Field(1000, ge=0, description="refractory filter period, microseconds")
+    ba_window_us: int = Field(2000, gt=0, description="background-activity window, microseconds")
+    hot_pixel_sigmas: float = Field(10.0, gt=0, description="robust z-score marking hot pixels")
+    undistort: bool = Field(True, description="resample frames and event maps to a pinhole")
+    pose_tolerance_us: int = Field(
+        1000, ge=0, description="a pose matches a frame when their timestamps differ by less"
+    )

@@ -1,0 +1,293 @@
+"""Build the training dataset (one HDF5 file, docs/dataset.md) from a recording and poses."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from calibrate.camera import Camera, load_camera
+from calibrate.poses import PoseSet, load_poses
+from capture.aedat4 import read_aedat4
+from capture.errors import EvhdrError
+from capture.recording import Recording, channel_map
+from reconstruct.config import SliceConfig
+from reconstruct.filters import background_activity_filter, hot_pixel_mask, refractory_filter
+from reconstruct.slicing import consecutive_counts, exposure_blur, pair_counts
+
+FORMAT_VERSION = 1
+
+
+@dataclass
+class SliceResult:
+    path: Path
+    n_frames: int
+    n_pairs: int
+    warnings: list[str] = field(default_factory=list)
+
+
+def select_frames(rec: Recording, poses: PoseSet, tol_us: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the frames to train on and their poses [N, 4, 4] (OpenCV axes).
+    Poses given at frame timestamps select those frames; a denser trajectory (TUM) is
+    interpolated at every frame's exposure start inside its range."""
+    ft = rec.frame_t_us
+    j = (
+        np.clip(np.searchsorted(ft, poses.timestamps_us), 1, len(ft) - 1)
+        if len(ft) > 1
+        else np.zeros(len(poses.timestamps_us), int)
+    )
+    cand = np.stack([j - 1, j], 1) if len(ft) > 1 else j[:, None]
+    nearest = cand[
+        np.arange(len(cand)), np.argmin(np.abs(ft[cand] - poses.timestamps_us[:, None]), axis=1)
+    ]
+    matched = np.abs(ft[nearest] - poses.timestamps_us) <= tol_us
+    t0, t1 = rec.time_range_us()
+    outside = (poses.timestamps_us < t0 - tol_us) | (poses.timestamps_us > t1 + tol_us)
+    if np.any(outside):
+        bad = poses.timestamps_us[outside][:3].tolist()
+        raise EvhdrError(
+            f"{poses.source}: {int(outside.sum())} pose timestamps lie outside the "
+            f"recording [{t0}, {t1}] us (e.g. {bad}); poses and recording do not "
+            "belong together, or a time offset is missing."
+        )
+    if matched.sum() >= 2:
+        idx, inv = np.unique(nearest[matched], return_index=True)
+        return idx, poses.c2w[matched][inv]
+    inside = np.nonzero((ft >= poses.timestamps_us[0]) & (ft <= poses.timestamps_us[-1]))[0]
+    if len(inside) < 2:
+        raise EvhdrError(
+            f"{poses.source}: fewer than two frames lie in the poses' time range; "
+            "check the time offset."
+        )
+    return inside, poses.at(ft[inside])
+
+
+def build_dataset(
+    recording: str | Path,
+    poses_path: str | Path,
+    out: str | Path,
+    camera_path: str | Path | None = None,
+    cfg: SliceConfig | None = None,
+    time_offset_us: int = 0,
+) -> SliceResult:
+    cfg = cfg or SliceConfig()
+    recording, out = Path(recording), Path(out)
+    rec = read_aedat4(recording, need_frames=True, need_events=True)
+    poses = load_poses(poses_path, time_offset_us)
+    cam = load_camera(camera_path) if camera_path else poses.camera
+    if cam is None:
+        raise EvhdrError(f"{poses_path}: carries no intrinsics; give --camera camera.json.")
+    if (cam.width, cam.height) != (rec.width, rec.height):
+        raise EvhdrError(
+            f"camera is {cam.width}x{cam.height} but {recording} is "
+            f"{rec.width}x{rec.height}; use the calibration of this camera."
+        )
+    if np.any(rec.frame_exposure_us <= 0):
+        raise EvhdrError(
+            f"{recording}: some frames carry no exposure duration; the method "
+            "needs each frame's exposure (record with a fixed exposure)."
+        )
+    idx, c2w = select_frames(rec, poses, cfg.pose_tolerance_us)
+    warnings: list[str] = []
+    events = _filter(rec.events, rec.width, rec.height, cfg)
+    w, h = rec.width, rec.height
+    starts = rec.frame_t_us[idx]
+    exps = rec.frame_exposure_us[idx]
+    cons = consecutive_counts(events, starts, w, h)
+    pairs, counts, intervals = [], [], []
+    for step in cfg.pair_steps:
+        if step >= len(idx):
+            warnings.append(f"pair step {step} skipped: only {len(idx)} frames")
+            continue
+        c = pair_counts(cons, step)
+        for k in range(len(c)):
+            pairs.append((k, k + step))
+            intervals.append((starts[k], starts[k + step]))
+        counts.append(c)
+    counts = np.concatenate(counts) if counts else np.zeros((0, h, w), np.int32)
+    for (a, b), c in zip(pairs, counts, strict=True):
+        if not np.any(c):
+            warnings.append(f"no events between frames {a} and {b}")
+    eexp = np.stack(
+        [
+            exposure_blur(events, int(s), int(e), w, h, cfg.theta)
+            for s, e in zip(starts, exps, strict=True)
+        ]
+    )
+    n_intra = np.array(
+        [
+            np.count_nonzero((events["t"] >= s) & (events["t"] < s + e))
+            for s, e in zip(starts, exps, strict=True)
+        ]
+    )
+    chan = channel_map(w, h, rec.pixel_arrangement)
+    mask = ~hot_pixel_mask(events, w, h, cfg.hot_pixel_sigmas)
+    frames = rec.frames_rgb()[idx]
+    if cam.distorted and cfg.undistort:
+        frames, counts, eexp, chan, mask = _undistort(cam, frames, counts, eexp, chan, mask)
+        cam = cam.undistorted()
+    for wmsg in warnings:
+        print(f"warning: {wmsg}")
+    _write(
+        out,
+        rec,
+        recording,
+        cam,
+        cfg,
+        frames,
+        starts,
+        exps,
+        c2w,
+        idx,
+        chan,
+        mask,
+        np.array(pairs, np.int64).reshape(-1, 2),
+        np.array(intervals, np.int64).reshape(-1, 2),
+        counts,
+        eexp,
+        n_intra,
+        warnings,
+        len(events),
+    )
+    return SliceResult(out, len(idx), len(pairs), warnings)
+
+
+def _filter(events: np.ndarray, w: int, h: int, cfg: SliceConfig) -> np.ndarray:
+    if cfg.noise_filter == "refractory":
+        return refractory_filter(events, w, cfg.refractory_us)
+    if cfg.noise_filter == "background-activity":
+        return background_activity_filter(events, w, h, cfg.ba_window_us)
+    return events
+
+
+def _undistort(cam: Camera, frames, counts, eexp, chan, mask):
+    """Resample to the pinhole camera with the same K: frames bilinear; event maps, channel
+    map and mask nearest, so every pixel keeps one sensor pixel's events and its channel."""
+    import cv2
+
+    K = cam.opencv_K()
+    mx, my = cv2.initUndistortRectifyMap(
+        K, cam.dist, None, K, (cam.width, cam.height), cv2.CV_32FC1
+    )
+
+    def remap(img, interp, border=0):
+        return cv2.remap(img, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+
+    frames = np.stack([remap(f, cv2.INTER_LINEAR) for f in frames])
+    counts = (
+        np.stack([remap(c.astype(np.float32), cv2.INTER_NEAREST) for c in counts]).astype(np.int32)
+        if len(counts)
+        else counts
+    )
+    eexp = np.stack([remap(e, cv2.INTER_NEAREST, 1) for e in eexp])
+    chan = remap(chan.astype(np.uint8), cv2.INTER_NEAREST).astype(np.int8)
+    inside = remap(np.ones(mask.shape, np.uint8), cv2.INTER_NEAREST) > 0
+    mask = remap(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool) & inside
+    return frames, counts, eexp, chan, mask
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _write(
+    out: Path,
+    rec,
+    rec_path,
+    cam,
+    cfg,
+    frames,
+    starts,
+    exps,
+    c2w,
+    idx,
+    chan,
+    mask,
+    pairs,
+    intervals,
+    counts,
+    eexp,
+    n_intra,
+    warnings,
+    n_events,
+) -> None:
+    import dv_processing
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial")
+    h, w = chan.shape
+    chunk = (1, h, w)
+    gz = dict(compression="gzip", compression_opts=4)
+    with h5py.File(tmp, "w") as f:
+        f.attrs.update(
+            {
+                "format": "evhdr-dataset",
+                "format_version": FORMAT_VERSION,
+                "width": w,
+                "height": h,
+                "pixel_arrangement": rec.pixel_arrangement,
+                "theta": cfg.theta,
+                "camera_name": rec.camera_name,
+                "pose_convention": "camera-to-world, OpenCV axes (x right, y down, z forward)",
+                "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5)",
+                "created_unix_s": time.time(),
+                "source_file": str(rec_path),
+                "source_sha256": file_sha256(rec_path),
+                "settings": cfg.model_dump_json(),
+                "versions": json.dumps(
+                    {
+                        "evhdr": _version(),
+                        "numpy": np.__version__,
+                        "h5py": h5py.__version__,
+                        "dv_processing": dv_processing.__version__,
+                    }
+                ),
+                "warnings": json.dumps(warnings),
+                "n_events_used": n_events,
+            }
+        )
+        f.create_dataset("intrinsics/K", data=cam.K)
+        f["intrinsics"].attrs.update(
+            {
+                "fx": cam.fx,
+                "fy": cam.fy,
+                "cx": cam.cx,
+                "cy": cam.cy,
+                "width": cam.width,
+                "height": cam.height,
+            }
+        )
+        f.create_dataset("frames/rgb", data=frames, chunks=(1, h, w, 3), **gz)
+        f.create_dataset("frames/timestamp_us", data=starts)
+        f.create_dataset("frames/exposure_us", data=exps)
+        f.create_dataset("frames/recording_index", data=idx)
+        f.create_dataset("frames/c2w", data=c2w)
+        f.create_dataset("pixels/channel", data=chan)
+        f.create_dataset("pixels/valid", data=mask)
+        f.create_dataset("inter/pairs", data=pairs)
+        f.create_dataset("inter/interval_us", data=intervals)
+        f.create_dataset(
+            "inter/counts",
+            data=counts.astype(np.int16 if np.abs(counts).max(initial=0) < 32000 else np.int32),
+            chunks=chunk if len(counts) else None,
+            **gz,
+        )
+        f.create_dataset("intra/eexp", data=eexp, chunks=chunk, **gz)
+        f.create_dataset("intra/n_events", data=n_intra)
+    os.replace(tmp, out)
+
+
+def _version() -> str:
+    from evhdr import __version__
+
+    return __version__

@@ -1,0 +1,62 @@
+"""Optional event noise filtering before slicing, and the hot-pixel mask."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+
+import numpy as np
+
+
+def refractory_filter(events: np.ndarray, width: int, refractory_us: int) -> np.ndarray:
+    """Drop events that follow the previous event at the same pixel by less than
+    ``refractory_us`` (vectorised: sort by pixel, difference the times)."""
+    if len(events) < 2 or refractory_us <= 0:
+        return events
+    pix = events["y"].astype(np.int64) * width + events["x"]
+    order = np.argsort(pix, kind="stable")
+    p, t = pix[order], events["t"][order]
+    keep_sorted = np.r_[True, (p[1:] != p[:-1]) | (np.diff(t) >= refractory_us)]
+    keep = np.empty(len(events), bool)
+    keep[order] = keep_sorted
+    return events[keep]
+
+
+def background_activity_filter(
+    events: np.ndarray, width: int, height: int, window_us: int = 2000
+) -> np.ndarray:
+    """dv-processing's BackgroundActivityNoiseFilter (an event is kept when a neighbour fired
+    within ``window_us``). Converts through dv.EventStore: about 1 us per event."""
+    import dv_processing as dv
+
+    store = dv.EventStore()
+    for t, x, y, p in zip(
+        events["t"].tolist(),
+        events["x"].tolist(),
+        events["y"].tolist(),
+        (events["p"] > 0).tolist(),
+        strict=True,
+    ):
+        store.push_back(t, x, y, p)
+    f = dv.noise.BackgroundActivityNoiseFilter((width, height), timedelta(microseconds=window_us))
+    f.accept(store)
+    out = f.generateEvents().numpy()
+    ev = np.zeros(len(out), events.dtype)
+    ev["t"], ev["x"], ev["y"] = out["timestamp"], out["x"], out["y"]
+    ev["p"] = np.where(out["polarity"] > 0, 1, -1)
+    return ev
+
+
+def hot_pixel_mask(events: np.ndarray, width: int, height: int, sigmas: float = 10.0) -> np.ndarray:
+    """H x W bool, True for pixels whose event count is an outlier (robust z-score above
+    ``sigmas`` and more than 5x the median of active pixels)."""
+    counts = np.bincount(
+        events["y"].astype(np.int64) * width + events["x"], minlength=width * height
+    ).astype(float)
+    active = counts[counts > 0]
+    if len(active) < 10:
+        return np.zeros((height, width), bool)
+    med = np.median(active)
+    mad = 1.4826 * np.median(np.abs(active - med)) + 1e-9
+    hot = (counts - med) / mad > sigmas
+    hot &= counts > 5 * med
+    return hot.reshape(height, width)

@@ -1,0 +1,115 @@
+"""Event slicing and accumulation, vectorised with numpy (searchsorted / bincount).
+
+Intervals are half-open, [start, end), in int64 microseconds. Events are an EVENT_DTYPE array
+sorted by t (capture.recording)."""
+
+from __future__ import annotations
+
+from bisect import bisect_left
+
+import numpy as np
+
+
+def search_time(events: np.ndarray, t_us) -> np.ndarray:
+    """Index of the first event with t >= t_us, for each t_us (binary search on the strided
+    ``t`` field: np.searchsorted would first copy the whole column)."""
+    t = events["t"]
+    return np.array([bisect_left(t, int(v)) for v in np.atleast_1d(t_us)], np.int64)
+
+
+def interval_bounds(events: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """[K, 2] index ranges (lo, hi) of the events with start <= t < end, for each interval."""
+    return np.stack([search_time(events, starts), search_time(events, ends)], axis=1)
+
+
+def _polarity_keys(events: np.ndarray, width: int) -> np.ndarray:
+    """int32 key per event: 2 * (y * width + x) + (p > 0)."""
+    key = events["y"].astype(np.int32)
+    key *= width
+    key += events["x"]
+    key *= 2
+    key += events["p"] > 0
+    return key
+
+
+def _signed_bincount(keys: np.ndarray, npix: int) -> np.ndarray:
+    c = np.bincount(keys, minlength=2 * npix).reshape(npix, 2)
+    return (c[:, 1] - c[:, 0]).astype(np.int32)
+
+
+def accumulate(events: np.ndarray, width: int, height: int) -> np.ndarray:
+    """H x W int32 signed event count (sum of polarities) of the given events."""
+    keys = _polarity_keys(events, width)
+    return _signed_bincount(keys, width * height).reshape(height, width)
+
+
+def consecutive_counts(
+    events: np.ndarray, boundaries_us: np.ndarray, width: int, height: int
+) -> np.ndarray:
+    """[K-1, H, W] int32 signed counts between consecutive boundaries (K sorted timestamps):
+    segment k is [boundaries[k], boundaries[k + 1]). One key pass over the events, then one
+    bincount per segment on a contiguous slice."""
+    idx = search_time(events, np.asarray(boundaries_us, np.int64))
+    keys = _polarity_keys(events[idx[0] : idx[-1]], width)
+    idx = idx - idx[0]
+    npix = width * height
+    out = np.empty((len(idx) - 1, height, width), np.int32)
+    for k in range(len(idx) - 1):
+        out[k] = _signed_bincount(keys[idx[k] : idx[k + 1]], npix).reshape(height, width)
+    return out
+
+
+def pair_counts(consecutive: np.ndarray, step: int) -> np.ndarray:
+    """Counts between boundary i and i + step, from consecutive counts: [K-step, H, W]."""
+    if step == 1:
+        return consecutive
+    csum = np.concatenate([np.zeros_like(consecutive[:1]), np.cumsum(consecutive, axis=0)])
+    return csum[step:] - csum[:-step]
+
+
+def exposure_blur(
+    events: np.ndarray, start_us: int, exposure_us: int, width: int, height: int, theta: float
+) -> np.ndarray:
+    """The paper's Eq. 7 blur term, exactly: E = (1/dt) * integral over [s, s + dt) of
+    exp(theta * C(t)) dt, C(t) the signed count at the pixel since s (piecewise constant between
+    the pixel's events). Returns H x W float32; 1 where a pixel has no events.
+
+    Telescoping form used: E = 1 + (1/dt) * sum_k (exp(theta C_k) - exp(theta C_{k-1}))
+    * (s + dt - t_k), with C_k the count just after the pixel's k-th event and C_0 = 0."""
+    end = start_us + exposure_us
+    lo, hi = search_time(events, [start_us, end])
+    ev = events[lo:hi]
+    out = np.ones(width * height, np.float64)
+    if len(ev) == 0:
+        return out.reshape(height, width).astype(np.float32)
+    pix = ev["y"].astype(np.int64) * width + ev["x"]
+    order = np.argsort(pix, kind="stable")  # by pixel, time order kept within a pixel
+    pix, p, t = pix[order], ev["p"][order].astype(np.int64), ev["t"][order]
+    csum = np.cumsum(p)
+    first = np.r_[True, pix[1:] != pix[:-1]]
+    group_start = np.maximum.accumulate(np.where(first, np.arange(len(pix)), 0))
+    base = np.where(group_start > 0, csum[group_start - 1], 0)
+    c_after = csum - base
+    c_before = c_after - p
+    gain = (np.exp(theta * c_after) - np.exp(theta * c_before)) * (end - t)
+    out += np.bincount(pix, weights=gain, minlength=width * height) / exposure_us
+    return out.reshape(height, width).astype(np.float32)
+
+
+def exposure_blur_reference(
+    events: np.ndarray, start_us: int, exposure_us: int, width: int, height: int, theta: float
+) -> np.ndarray:
+    """Slow, obviously correct twin of exposure_blur: a Python loop over events."""
+    end = start_us + exposure_us
+    count = np.zeros((height, width))
+    last = np.full((height, width), float(start_us))
+    acc = np.zeros((height, width))
+    for e in events:
+        if not start_us <= e["t"] < end:
+            continue
+        y, x = e["y"], e["x"]
+        acc[y, x] += np.exp(theta * count[y, x]) * (e["t"] - last[y, x])
+        count[y, x] += e["p"]
+        last[y, x] = e["t"]
+    acc += np.exp(theta * count) * (end - last)
+    return (acc / exposure_us).astype(np.float32)

@@ -1,0 +1,142 @@
+import json
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from capture.errors import EvhdrError
+from capture.sim.config import SimConfig
+from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf
+from capture.sim.events import LOG_EPS
+from capture.sim.record import record_simulation
+from evhdr.cli import app
+from reconstruct.config import SliceConfig
+from reconstruct.dataset import build_dataset
+
+
+@pytest.fixture(scope="module")
+def dataset(small_sim, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "dataset.h5"
+    build_dataset(
+        small_sim["path"],
+        small_sim["gt"] / "transforms.json",
+        out,
+        cfg=SliceConfig(pair_steps=[1, 2]),
+    )
+    return out
+
+
+def test_dataset_contents(dataset, small_sim):
+    rec = small_sim["sim"].recording
+    with h5py.File(dataset) as f:
+        n = rec.n_frames
+        assert f["frames/rgb"].shape == (n, 72, 96, 3)
+        assert np.array_equal(f["frames/rgb"][0], rec.frames[0][..., ::-1])
+        assert np.array_equal(f["frames/timestamp_us"][:], rec.frame_t_us)
+        assert f["inter/counts"].shape == (2 * n - 3, 72, 96)
+        pairs = f["inter/pairs"][:]
+        assert pairs[0].tolist() == [0, 1] and pairs[n - 1].tolist() == [0, 2]
+        iv = f["inter/interval_us"][:]
+        assert iv[0].tolist() == [rec.frame_t_us[0], rec.frame_t_us[1]]
+        assert np.allclose(f["frames/c2w"][:], small_sim["sim"].poses)
+        assert f.attrs["theta"] == 0.3 and len(f.attrs["source_sha256"]) == 64
+        assert json.loads(f.attrs["settings"])["pair_steps"] == [1, 2]
+        assert f["pixels/channel"][0, :2].tolist() == [0, 1]
+
+
+def test_counts_times_theta_match_ground_truth(dataset, small_sim):
+    sim = small_sim["sim"]
+    with h5py.File(dataset) as f:
+        counts = f["inter/counts"][:]
+        pairs = f["inter/pairs"][:]
+        chan = f["pixels/channel"][:]
+    rows, cols = np.indices(chan.shape)
+    errs, corrs = [], []
+    for (i, j), c in zip(pairs, counts, strict=True):
+        li = np.log(sim.hdr[i][rows, cols, chan] + LOG_EPS)
+        lj = np.log(sim.hdr[j][rows, cols, chan] + LOG_EPS)
+        d = lj - li
+        keep = np.abs(d) > 0.3
+        corrs.append(np.corrcoef(0.3 * c[keep], d[keep])[0, 1])
+        errs.append(np.median(np.abs(0.3 * c - d)))
+    print(
+        f"theta * count vs GT log difference: corr {np.mean(corrs):.3f}, "
+        f"median abs error {np.mean(errs):.3f} (log units)"
+    )
+    assert np.mean(corrs) > 0.9 and np.mean(errs) < 0.15
+
+
+def test_eexp_explains_blur(tmp_path):
+    cfg = SimConfig(width=96, height=72, duration_s=0.4, preset="blur", seed=4, noise_rate_hz=0.0)
+    sim, gt = record_simulation(cfg, tmp_path / "blur.aedat4")
+    out = tmp_path / "blur.h5"
+    build_dataset(tmp_path / "blur.aedat4", gt / "transforms.json", out)
+    p = cfg.resolved()
+    with h5py.File(out) as f:
+        eexp, chan = f["intra/eexp"][:], f["pixels/channel"][:]
+        frames, exps = f["frames/rgb"][:], f["frames/exposure_us"][:]
+    rows, cols = np.indices(chan.shape)
+    wb = np.asarray(WHITE_BALANCE)[chan]
+    err_e, err_1 = [], []
+    for k in range(1, len(frames)):
+        obs = frames[k][rows, cols, chan] / 255.0
+        sharp = sim.hdr[k][rows, cols, chan] + LOG_EPS
+        x = p["gain"] * wb * exps[k] * 1e-6 / X_WHITE
+        keep = (obs > 0.05) & (obs < 0.95)
+        err_e.append(np.mean((apply_crf("gamma2.2", x * sharp * eexp[k]) - obs)[keep] ** 2))
+        err_1.append(np.mean((apply_crf("gamma2.2", x * sharp) - obs)[keep] ** 2))
+    print(
+        f"blurred-frame MSE from sharp GT: with E_exp {np.mean(err_e):.5f}, "
+        f"with E_exp = 1 {np.mean(err_1):.5f}"
+    )
+    assert np.mean(err_e) < 0.7 * np.mean(err_1)
+
+
+def test_poses_outside_recording_rejected(small_sim, tmp_path):
+    tr = json.loads((small_sim["gt"] / "transforms.json").read_text())
+    for fr in tr["frames"]:
+        fr["timestamp_us"] += 10_000_000
+    bad = tmp_path / "late.json"
+    bad.write_text(json.dumps(tr))
+    with pytest.raises(EvhdrError, match="outside the recording"):
+        build_dataset(small_sim["path"], bad, tmp_path / "x.h5")
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_resolution_mismatch_rejected(small_sim, tmp_path):
+    tr = json.loads((small_sim["gt"] / "transforms.json").read_text())
+    tr["w"] = 100
+    bad = tmp_path / "wide.json"
+    bad.write_text(json.dumps(tr))
+    with pytest.raises(EvhdrError, match="camera is 100x72"):
+        build_dataset(small_sim["path"], bad, tmp_path / "x.h5")
+
+
+def test_slice_cli(small_sim, tmp_path):
+    out = tmp_path / "d.h5"
+    res = CliRunner().invoke(
+        app,
+        [
+            "slice",
+            str(small_sim["path"]),
+            "--poses",
+            str(small_sim["gt"] / "transforms.json"),
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert "inter-frame pairs" in res.output and out.exists()
+    res = CliRunner().invoke(
+        app,
+        [
+            "slice",
+            str(small_sim["path"]),
+            "--poses",
+            str(tmp_path / "none.json"),
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 1 and "no such poses file" in res.output

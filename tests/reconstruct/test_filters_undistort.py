@@ -1,0 +1,64 @@
+import h5py
+import numpy as np
+
+from capture.recording import EVENT_DTYPE
+from capture.sim.config import SimConfig
+from capture.sim.record import record_simulation
+from reconstruct.dataset import build_dataset
+from reconstruct.filters import hot_pixel_mask, refractory_filter
+
+
+def test_refractory_filter_per_pixel():
+    ev = np.zeros(5, EVENT_DTYPE)
+    ev["t"] = [0, 50, 60, 200, 210]
+    ev["x"] = [0, 0, 1, 0, 1]
+    ev["p"] = 1
+    kept = refractory_filter(ev, 2, 100)
+    assert kept["t"].tolist() == [0, 60, 200, 210]  # 50 follows 0 too soon; 210 is 150 after 60
+
+
+def test_hot_pixel_mask_finds_the_outlier():
+    rng = np.random.default_rng(0)
+    n = 20000
+    ev = np.zeros(n + 5000, EVENT_DTYPE)
+    ev["x"][:n] = rng.integers(0, 20, n)
+    ev["y"][:n] = rng.integers(0, 10, n)
+    ev["x"][n:], ev["y"][n:] = 7, 3
+    hot = hot_pixel_mask(ev, 20, 10)
+    assert hot[3, 7] and hot.sum() == 1
+
+
+def test_undistortion_matches_a_pinhole_rendering(tmp_path):
+    base = dict(
+        width=80,
+        height=60,
+        duration_s=0.2,
+        seed=2,
+        read_noise=0.0,
+        full_well=1e9,
+        noise_rate_hz=0.0,
+        mosaic_frames=False,
+    )
+    dist_cfg = SimConfig(**base, distortion=(-0.25, 0.05, 0.0, 0.0))
+    _, gt = record_simulation(dist_cfg, tmp_path / "d.aedat4")
+    build_dataset(tmp_path / "d.aedat4", gt / "transforms.json", tmp_path / "d.h5")
+    pin, _ = record_simulation(SimConfig(**base), tmp_path / "p.aedat4")
+    with h5py.File(tmp_path / "d.h5") as f:
+        und = f["frames/rgb"][0].astype(float)
+        valid = f["pixels/valid"][:]
+        K = f["intrinsics/K"][:]
+    ref = pin.recording.frames[0][..., ::-1].astype(float)
+    inner = valid.copy()
+    inner[:4], inner[-4:], inner[:, :4], inner[:, -4:] = False, False, False, False
+    import cv2
+
+    def smooth(img):  # point-sampled renders alias; compare their low-passed content
+        return cv2.GaussianBlur(img, (0, 0), 1.5)
+
+    und, ref = smooth(und), smooth(ref)
+    err = np.abs(und - ref)[inner].mean()
+    distorted = record_simulation(dist_cfg, tmp_path / "d2.aedat4")[0].recording.frames[0]
+    dist_raw = np.abs(smooth(distorted[..., ::-1].astype(float)) - ref)[inner].mean()
+    print(f"undistorted vs pinhole: mean abs {err:.2f} DN (distorted vs pinhole {dist_raw:.2f})")
+    assert err < 0.4 * dist_raw
+    assert not valid.all() and np.allclose(K, pin.camera.K)

@@ -1,0 +1,60 @@
+import numpy as np
+
+from capture.recording import EVENT_DTYPE
+from reconstruct.slicing import (
+    accumulate,
+    consecutive_counts,
+    exposure_blur,
+    exposure_blur_reference,
+    interval_bounds,
+    pair_counts,
+)
+
+
+def _ev(rows):
+    ev = np.zeros(len(rows), EVENT_DTYPE)
+    for i, (t, x, y, p) in enumerate(rows):
+        ev[i] = (t, x, y, p)
+    return ev
+
+
+def test_interval_bounds_half_open_at_boundaries():
+    ev = _ev([(t, 0, 0, 1) for t in [0, 10, 10, 20, 30]])
+    b = interval_bounds(ev, np.array([10, 20]), np.array([20, 31]))
+    assert b.tolist() == [[1, 3], [3, 5]]  # t=10 in the first, t=20 in the second, not both
+
+
+def test_accumulate_signed():
+    ev = _ev([(1, 0, 0, 1), (2, 0, 0, 1), (3, 1, 0, -1), (4, 0, 1, 1)])
+    assert accumulate(ev, 2, 2).tolist() == [[2, -1], [1, 0]]
+
+
+def test_consecutive_counts_boundary_events_go_to_later_interval():
+    ev = _ev([(0, 0, 0, 1), (5, 0, 0, 1), (10, 0, 0, -1), (19, 1, 0, 1), (20, 1, 0, 1)])
+    c = consecutive_counts(ev, np.array([0, 10, 20]), 2, 1)
+    assert c[:, 0, :].tolist() == [[2, 0], [-1, 1]]  # the event at t=20 lies outside
+    assert pair_counts(c, 2)[0, 0].tolist() == [1, 1]
+
+
+def test_exposure_blur_closed_form():
+    theta, s, dt = 0.3, 100, 1000
+    # pixel (0,0): +1 at 25% of the exposure, +1 at 50%: E = .25 + .25 e^.3 + .5 e^.6
+    # pixel (1,0): one -1 exactly at the start (counted) -> E = e^-.3
+    # pixel (2,0): an event exactly at the end (excluded) -> 1
+    ev = _ev([(s, 1, 0, -1), (s + 250, 0, 0, 1), (s + 500, 0, 0, 1), (s + dt, 2, 0, 1)])
+    e = exposure_blur(ev, s, dt, 3, 1, theta)
+    expected = [0.25 + 0.25 * np.exp(0.3) + 0.5 * np.exp(0.6), np.exp(-0.3), 1.0]
+    assert np.allclose(e[0], expected, rtol=1e-6)
+
+
+def test_exposure_blur_matches_reference_loop():
+    rng = np.random.default_rng(0)
+    n = 3000
+    ev = np.zeros(n, EVENT_DTYPE)
+    ev["t"] = np.sort(rng.integers(0, 2000, n))
+    ev["x"] = rng.integers(0, 7, n)
+    ev["y"] = rng.integers(0, 5, n)
+    ev["p"] = rng.choice([-1, 1], n)
+    fast = exposure_blur(ev, 300, 1200, 7, 5, 0.25)
+    slow = exposure_blur_reference(ev, 300, 1200, 7, 5, 0.25)
+    assert np.allclose(fast, slow, rtol=1e-5)
