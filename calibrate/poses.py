@@ -25,6 +25,7 @@ class PoseSet:
     c2w: np.ndarray  # [N, 4, 4] camera-to-world, OpenCV axes
     camera: Camera | None = None  # intrinsics, when the file carries them
     source: str = ""
+    depth_range: tuple[float, float] | None = None  # near, far ray distance (world units)
 
     def at(self, t_us: np.ndarray) -> np.ndarray:
         """[K, 4, 4] poses at the given timestamps (inside the covered range)."""
@@ -70,7 +71,8 @@ def _from_transforms(path: Path) -> PoseSet:
         raise EvhdrError(f"{path}: has no frames.")
     order = np.argsort(ts)
     cam = load_camera(path) if "fl_x" in d else None
-    return PoseSet(ts[order], c2w[order], cam, str(path))
+    dr = tuple(float(v) for v in d["depth_range"]) if "depth_range" in d else None
+    return PoseSet(ts[order], c2w[order], cam, str(path), dr)
 
 
 def _from_tum(path: Path, offset_us: int) -> PoseSet:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from capture.cli import register as register_capture
+from evhdr.commands import register as register_model
 from reconstruct.cli import register as register_slice
 
 app = typer.Typer(
@@ -15,6 +16,7 @@ app = typer.Typer(
 )
 register_capture(app)
 register_slice(app)
+register_model(app)
 
 if __name__ == "__main__":
     app()

@@ -23,6 +23,7 @@ def slice_cmd(
     pair_steps: str = typer.Option("1", help="comma-separated frame steps of inter-frame pairs"),
     noise_filter: str = typer.Option("none", help="none, refractory or background-activity"),
     time_offset: str = typer.Option("0us", help="added to TUM pose times"),
+    depth_range: str | None = typer.Option(None, help="NEAR,FAR ray distances (pose units)"),
 ) -> None:
     """Slice events by frame timestamps and write the training dataset (HDF5)."""
     from pydantic import ValidationError
@@ -34,7 +35,8 @@ def slice_cmd(
 
     try:
         steps = [int(s) for s in pair_steps.split(",") if s.strip()]
-        cfg = SliceConfig(theta=theta, pair_steps=steps, noise_filter=noise_filter)
+        dr = tuple(float(v) for v in depth_range.split(",")) if depth_range else None
+        cfg = SliceConfig(theta=theta, pair_steps=steps, noise_filter=noise_filter, depth_range=dr)
     except (ValueError, ValidationError) as exc:
         raise EvhdrError(f"slice settings: {str(exc).splitlines()[0]}") from None
     offset = 0 if time_offset.strip() in ("0", "0us") else parse_duration_us(time_offset)

@@ -21,6 +21,9 @@ class SliceConfig(BaseModel):
     ba_window_us: int = Field(2000, gt=0, description="background-activity window, microseconds")
     hot_pixel_sigmas: float = Field(10.0, gt=0, description="robust z-score marking hot pixels")
     undistort: bool = Field(True, description="resample frames and event maps to a pinhole")
+    depth_range: tuple[float, float] | None = Field(
+        None, description="near, far ray distance in pose units; None = from the poses file"
+    )
     pose_tolerance_us: int = Field(
         1000, ge=0, description="a pose matches a frame when their timestamps differ by less"
     )

@@ -93,6 +93,12 @@ def build_dataset(
             f"{recording}: some frames carry no exposure duration; the method "
             "needs each frame's exposure (record with a fixed exposure)."
         )
+    depth_range = cfg.depth_range or poses.depth_range
+    if depth_range is None:
+        raise EvhdrError(
+            f"{poses_path}: gives no depth_range; pass --depth-range NEAR,FAR "
+            "(ray distances covering the scene, in the poses' units)."
+        )
     idx, c2w = select_frames(rec, poses, cfg.pose_tolerance_us)
     warnings: list[str] = []
     events = _filter(rec.events, rec.width, rec.height, cfg)
@@ -154,6 +160,7 @@ def build_dataset(
         n_intra,
         warnings,
         len(events),
+        depth_range,
     )
     return SliceResult(out, len(idx), len(pairs), warnings)
 
@@ -220,6 +227,7 @@ def _write(
     n_intra,
     warnings,
     n_events,
+    depth_range,
 ) -> None:
     import dv_processing
 
@@ -256,6 +264,7 @@ def _write(
                 "n_events_used": n_events,
             }
         )
+        f.create_dataset("scene/depth_range", data=np.asarray(depth_range, np.float64))
         f.create_dataset("intrinsics/K", data=cam.K)
         f["intrinsics"].attrs.update(
             {

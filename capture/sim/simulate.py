@@ -34,6 +34,7 @@ class Simulation:
     hdr: np.ndarray  # N x H x W x 3 float32 sharp radiance at each exposure start
     config: SimConfig
     scene: Scene
+    depth_range: tuple[float, float]  # ray distances covering the visible scene, metres
 
 
 def make_camera(cfg: SimConfig) -> Camera:
@@ -52,7 +53,8 @@ class Renderer:
         """H x W x 3 float32 linear radiance at t_s seconds from the start."""
         c2w = self.traj.pose(t_s)
         d = self.rays @ c2w[:3, :3].T
-        rgb, _ = self.scene.render(c2w[:3, 3], d)
+        rgb, depth = self.scene.render(c2w[:3, 3], d)
+        self.last_depth = depth  # [H * W] distance along each ray, metres
         return rgb.reshape(self.cam.height, self.cam.width, 3)
 
 
@@ -98,7 +100,7 @@ def simulate(cfg: SimConfig) -> Simulation:
 
     # frames: the mean radiance over each exposure through the CRF, noise and 8-bit quantisation
     starts, exposures = _frame_schedule(cfg, p["exposure_us"])
-    frames, hdr, poses = [], [], []
+    frames, hdr, poses, depths = [], [], [], []
     for start, exp_us in zip(starts, exposures, strict=True):
         t0 = (start - cfg.start_us) * 1e-6
         dt = exp_us * 1e-6
@@ -106,6 +108,7 @@ def simulate(cfg: SimConfig) -> Simulation:
         mean = np.mean([render(t0 + (k + 0.5) * dt / n_sub) for k in range(n_sub)], axis=0)
         frames.append(_expose(mean, dt, p["gain"], p["read_noise"], cfg, own_channel, rng))
         hdr.append(render(t0))
+        depths.append(render.last_depth[np.isfinite(render.last_depth)])
         poses.append(traj.pose(t0))
     rec = Recording(
         camera_name="DAVIS346C_SIM00000",
@@ -119,7 +122,9 @@ def simulate(cfg: SimConfig) -> Simulation:
         events=events,
         imu=_imu(traj, cfg),
     )
-    return Simulation(rec, cam, np.stack(poses), np.stack(hdr), cfg, scene)
+    d = np.concatenate(depths)
+    depth_range = (float(0.8 * d.min()), float(1.1 * d.max()))
+    return Simulation(rec, cam, np.stack(poses), np.stack(hdr), cfg, scene, depth_range)
 
 
 def _scene(cfg: SimConfig) -> Scene:
@@ -213,6 +218,7 @@ def write_ground_truth(sim: Simulation, folder: str | Path) -> Path:
         "p1": cam.p1,
         "p2": cam.p2,
         "frames": frames,
+        "depth_range": list(sim.depth_range),
     }
     (tmp / "transforms.json").write_text(json.dumps(transforms, indent=1))
     p = sim.config.resolved()

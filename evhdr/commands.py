@@ -1,0 +1,55 @@
+"""CLI commands of the model stage: ``train`` and ``render``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from capture.errors import EvhdrError, user_errors
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train_cmd)
+    app.command("render")(render_cmd)
+
+
+@user_errors
+def train_cmd(
+    dataset: Path = typer.Argument(..., help="dataset .h5 from `evhdr slice`"),
+    out: Path = typer.Option(..., "--out", help="run folder"),
+    config: Path | None = typer.Option(None, "--config", help="training YAML (TrainConfig)"),
+    iters: int | None = typer.Option(None, "--iters", help="optimisation steps"),
+    minutes: float | None = typer.Option(None, "--minutes", help="wall-time budget"),
+    field: str | None = typer.Option(None, "--field", help="tensorf (default) or mlp"),
+    resume: bool = typer.Option(False, "--resume", help="continue the run in --out"),
+    quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),
+) -> None:
+    """Train EvHDR-NeRF on a dataset (CUDA when present, else CPU)."""
+    from evhdr.config import load_train_config
+    from evhdr.train import train
+
+    if resume and config is None and (out / "config.yaml").exists():
+        config = out / "config.yaml"
+    cfg = load_train_config(config, iters=iters, minutes=minutes, field=field)
+    t = train(dataset, out, cfg, resume=resume, progress=not quiet)
+    typer.echo(f"trained {t.step} steps in {t.elapsed:.1f} s; run in {out}")
+
+
+@user_errors
+def render_cmd(
+    run: Path = typer.Argument(..., help="run folder from `evhdr train`"),
+    out: Path = typer.Option(..., "--out", help="output folder"),
+    views: str = typer.Option("train", "--views", help="train, test or path"),
+    exposure: list[str] = typer.Option([], "--exposure", help="LDR exposure(s), e.g. 1/30s"),
+    scale: float = typer.Option(1.0, "--scale", help="render at this fraction of the size"),
+) -> None:
+    """Render HDR (EXR), LDR at any exposure (PNG), previews, a path video and the CRF."""
+    from capture.units import parse_duration_us
+    from evhdr.export import load_run, render_views
+
+    if not 0 < scale <= 4:
+        raise EvhdrError(f"--scale {scale}: use a value in (0, 4].")
+    exps = [parse_duration_us(e, "exposure") * 1e-6 for e in exposure]
+    s = render_views(load_run(run), out, views, exps, scale)
+    typer.echo(f"rendered {s['views']} views at {s['size']} into {s['folder']}")

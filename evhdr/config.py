@@ -1,0 +1,95 @@
+"""Training settings, validated on load (YAML or keyword arguments)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from capture.errors import EvhdrError
+
+
+class TrainConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    field: Literal["tensorf", "mlp"] = Field(
+        "tensorf", description="tensorf: fast factorised grid (default); mlp: the paper's MLP"
+    )
+    grid_res: int = Field(128, ge=16, le=512, description="tensorf final grid resolution per axis")
+    grid_res_start: int = Field(64, ge=8, le=512, description="tensorf starting resolution")
+    upsample_at: list[int] = Field(
+        [250, 500], description="steps at which the tensorf grid grows toward grid_res"
+    )
+    viewdirs: bool = Field(False, description="tensorf: feed the view direction to the MLP")
+    n_samples: int = Field(96, ge=8, description="samples per ray")
+    occupancy_res: int = Field(64, ge=8, description="empty-space grid resolution; 0 = off")
+    occupancy_from: int = Field(300, ge=0, description="first step that skips empty space")
+    occupancy_every: int = Field(200, ge=1, description="steps between grid updates")
+    batch_pixels: int = Field(512, ge=1, description="event samples per step (2 rays each)")
+    iters: int = Field(2000, ge=1, description="optimisation steps")
+    minutes: float | None = Field(None, gt=0, description="wall-time budget; stops early")
+    lr: float | None = Field(
+        None, gt=0, description="initial lr of networks and CRF; None = the field's default: "
+        "mlp 5e-4 (the paper's), tensorf 5e-3 (its tiny MLP needs more for a short run)"
+    )
+    lr_final: float | None = Field(
+        None, gt=0, description="lr at the last step (exponential decay); None = lr / 10"
+    )
+    grid_lr: float = Field(
+        0.02, gt=0, description="tensorf grid parameters' initial lr (decays like lr; TensoRF)"
+    )
+    theta: float | None = Field(None, gt=0, description="contrast threshold; None = dataset's")
+    w_event: float = Field(1.0, ge=0, description="weight of L_e")
+    event_warmup: tuple[int, int] = Field(
+        (300, 600),
+        description="L_e's weight ramps from 0 at the first step to w_event at the second: the "
+        "frames build geometry first (the paper uses L_e from the start; measured here it slows a "
+        "short run down)",
+    )
+    w_frame: float = Field(1.0, ge=0, description="weight of L_c (paper lambda_c)")
+    w_unit: float = Field(0.5, ge=0, description="weight of L_u (paper lambda_u)")
+    w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
+    w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
+    crf_monotone: bool = Field(True, description="monotone CRF parameterisation")
+    crf_hidden: int = Field(32, ge=2, description="hidden units per CRF channel")
+    use_eexp: bool = Field(True, description="model intra-exposure blur with E_exp (Eq. 7)")
+    holdout_every: int = Field(
+        0, ge=0, description="hold out every k-th frame for novel-view tests (0 = none)"
+    )
+    checkpoint_every: int = Field(500, ge=1, description="steps between checkpoints")
+    seed: int = Field(0, description="random seed")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto = CUDA if present")
+    threads: int | None = Field(None, ge=1, description="CPU threads for torch; None = default")
+
+    @property
+    def lr_start(self) -> float:
+        return self.lr if self.lr is not None else (5e-4 if self.field == "mlp" else 5e-3)
+
+    @property
+    def lr_end(self) -> float:
+        return self.lr_final if self.lr_final is not None else self.lr_start / 10
+
+    def train_frames(self, n: int) -> list[int]:
+        if self.holdout_every <= 1:
+            return list(range(n))
+        return [i for i in range(n) if i % self.holdout_every != self.holdout_every - 1]
+
+
+def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
+    data: dict = {}
+    if path is not None:
+        path = Path(path)
+        if not path.exists():
+            raise EvhdrError(f"{path}: no such training config.")
+        data = yaml.safe_load(path.read_text()) or {}
+        if not isinstance(data, dict):
+            raise EvhdrError(f"{path}: a training config is a mapping of settings.")
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    try:
+        return TrainConfig(**data)
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        where = ".".join(str(p) for p in e["loc"])
+        raise EvhdrError(f"training setting {where}: {e['msg']}.") from None

@@ -1,0 +1,34 @@
+"""The three losses of the paper (Eqs. 9-11), as means over the batch."""
+
+from __future__ import annotations
+
+import torch
+
+from evhdr.crf import CRF
+
+
+def event_loss(
+    log_r_i: torch.Tensor,
+    log_r_j: torch.Tensor,
+    channel: torch.Tensor,
+    counts: torch.Tensor,
+    theta: float,
+) -> torch.Tensor:
+    """L_e (Eq. 9): (count - (ln R_j - ln R_i) / theta)^2 on each pixel's own Bayer channel.
+    log_r_* [B, 3] rendered log radiance from the two poses, channel [B] (0 R, 1 G, 2 B),
+    counts [B] signed event counts. Zero-count pixels are supervised too (unlike the authors'
+    code, which masks them out): no event says the log radiance moved by less than theta."""
+    rows = torch.arange(log_r_i.shape[0], device=log_r_i.device)
+    d = log_r_j[rows, channel] - log_r_i[rows, channel]
+    return (d / theta - counts).pow(2).mean()
+
+
+def frame_loss(pred_ldr: torch.Tensor, target_ldr: torch.Tensor) -> torch.Tensor:
+    """L_c: MSE between rendered and recorded LDR colour [R, 3]."""
+    return (pred_ldr - target_ldr).pow(2).mean()
+
+
+def unit_exposure_loss(crf: CRF, c0: float = 0.5) -> torch.Tensor:
+    """L_u: (G(0) - C0)^2 per channel, C0 the midpoint of the pixel range."""
+    zero = torch.zeros(1, crf.b2.shape[0], device=crf.b2.device)
+    return (crf(zero) - c0).pow(2).mean()

@@ -1,0 +1,94 @@
+"""Image metrics. HDR follows HDR-NeRF's protocol: prediction and ground truth divided by the
+ground truth's maximum, clipped to [0, 1], mu-law tone-mapped (mu = 5000), then PSNR and SSIM
+(data range 1) from scikit-image, and LPIPS (AlexNet) only when the ``lpips`` package and its
+weights are available locally ("n/a" otherwise, never a made-up value).
+
+The absolute HDR scale cannot be observed from single-exposure data, so each HDR figure is
+reported twice: raw, and after fitting one global scale factor (one scalar for all channels)
+to the ground truth: the median of log(gt / pred) over the pixels the ground truth holds well
+inside its range (between 1e-3 and 0.9 of its maximum)."""
+
+from __future__ import annotations
+
+import numpy as np
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+MU = 5000.0
+
+
+def mu_law(x: np.ndarray, mu: float = MU) -> np.ndarray:
+    return np.log1p(mu * x) / np.log1p(mu)
+
+
+def tonemap_pair(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    m = float(gt.max())
+    return mu_law(np.clip(pred / m, 0, 1)), mu_law(np.clip(gt / m, 0, 1))
+
+
+def fit_scale(pred: np.ndarray, gt: np.ndarray) -> float:
+    """One global scale s so that s * pred best matches gt in log (median of log ratios)."""
+    m = float(gt.max())
+    keep = (gt > 1e-3 * m) & (gt < 0.9 * m) & (pred > 0)
+    if not keep.any():
+        return 1.0
+    return float(np.exp(np.median(np.log(gt[keep]) - np.log(pred[keep]))))
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    if np.array_equal(a, b):
+        return float("inf")
+    return float(peak_signal_noise_ratio(b, a, data_range=1.0))
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> float:
+    return float(structural_similarity(b, a, data_range=1.0, channel_axis=-1))
+
+
+def hdr_metrics(
+    pred: np.ndarray, gt: np.ndarray, scale: float | None = None, with_ssim: bool = True
+) -> dict:
+    """HDR-NeRF protocol on H x W x 3 linear images; ``scale`` None = fit one here.
+    Keys: hdr_psnr, hdr_ssim (after the scale fit), hdr_psnr_raw, hdr_ssim_raw, scale,
+    hdr_lpips ("n/a" without local LPIPS weights)."""
+    s = fit_scale(pred, gt) if scale is None else scale
+    out = {"scale": s}
+    for key, p in (("", pred * s), ("_raw", pred)):
+        tp, tg = tonemap_pair(p, gt)
+        out["hdr_psnr" + key] = psnr(tp, tg)
+        if with_ssim and tp.ndim == 3 and min(tp.shape[:2]) >= 7:
+            out["hdr_ssim" + key] = ssim(tp, tg)
+    out["hdr_lpips"] = lpips_or_na(*tonemap_pair(pred * s, gt)) if with_ssim else "n/a"
+    return out
+
+
+def ldr_metrics(pred: np.ndarray, gt: np.ndarray) -> dict:
+    return {"ldr_psnr": psnr(pred, gt), "ldr_ssim": ssim(pred, gt)}
+
+
+def lpips_or_na(a: np.ndarray, b: np.ndarray):
+    """LPIPS (AlexNet) when the lpips package and its weights are installed, else "n/a"."""
+    try:
+        import lpips  # noqa: F401
+        import torch
+    except ImportError:
+        return "n/a"
+    try:
+        net = _lpips_net()
+    except Exception:
+        return "n/a"
+    with torch.no_grad():
+        ta = torch.from_numpy(a).permute(2, 0, 1)[None].float() * 2 - 1
+        tb = torch.from_numpy(b).permute(2, 0, 1)[None].float() * 2 - 1
+        return float(net(ta, tb))
+
+
+_NET = None
+
+
+def _lpips_net():
+    global _NET
+    if _NET is None:
+        import lpips
+
+        _NET = lpips.LPIPS(net="alex", verbose=False, pretrained=True)
+    return _NET

@@ -1,0 +1,99 @@
+"""EvHDR-NeRF: the HDR field F rendered along rays, and the CRF G on top.
+
+World units are those of the poses. The field's box (``aabb``) and the depth range come from
+the dataset; points are normalised to [-1, 1]^3 before the field sees them."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from evhdr.crf import CRF
+from evhdr.fields import MLPField, TensorVMField
+from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples
+
+RADIANCE_EPS = 1e-6  # floor inside ln R (radiance units)
+
+
+class EvHDRModel(nn.Module):
+    def __init__(
+        self,
+        field: nn.Module,
+        aabb: torch.Tensor,
+        near: float,
+        far: float,
+        n_samples: int = 96,
+        crf: CRF | None = None,
+        occupancy_res: int = 64,
+    ) -> None:
+        super().__init__()
+        self.field = field
+        self.crf = crf or CRF()
+        self.register_buffer("aabb", aabb.float())  # [2, 3] world
+        self.near, self.far, self.n_samples = near, far, n_samples
+        self.grid = OccupancyGrid(occupancy_res)
+        self.use_grid = False
+
+    def normalise(self, x: torch.Tensor) -> torch.Tensor:
+        lo, hi = self.aabb
+        return (x - lo) / (hi - lo) * 2 - 1
+
+    def render_rays(
+        self, o: torch.Tensor, d: torch.Tensor, generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
+        """o, d [R, 3] -> radiance [R, 3] (linear HDR), log_radiance [R, 3], opacity [R],
+        depth [R]."""
+        lo, hi = self.aabb
+        t0, t1 = ray_box(o, d, lo, hi)
+        t0 = t0.clamp(min=self.near)
+        t1 = torch.minimum(t1, torch.full_like(t1, self.far))
+        t1 = torch.maximum(t1, t0 + 1e-4)
+        t = stratified_samples(t0, t1, self.n_samples, generator)  # [R, S]
+        # the last sample absorbs what is left: the far bound acts as an opaque backdrop
+        delta = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e10)], -1)
+        x = self.normalise(o[:, None] + t[..., None] * d[:, None])  # [R, S, 3]
+        R, S = t.shape
+        sigma = torch.zeros(R, S, dtype=o.dtype, device=o.device)
+        logr = torch.zeros(R, S, 3, dtype=o.dtype, device=o.device)
+        keep = (
+            self.grid.lookup(x)
+            if self.use_grid
+            else torch.ones(R, S, dtype=torch.bool, device=o.device)
+        )
+        if keep.any():
+            dirs = d[:, None].expand(R, S, 3)[keep]
+            s, lr = self.field(x[keep], dirs)
+            sigma = sigma.index_put((keep,), s)
+            logr = logr.index_put((keep,), lr)
+        rad, w = composite(sigma, torch.exp(logr), delta)
+        opacity = w[:, :-1].sum(-1)  # before the backdrop
+        self.last_sigma = sigma
+        return {
+            "radiance": rad,
+            "log_radiance": torch.log(rad + RADIANCE_EPS),
+            "opacity": opacity,
+            "depth": (w * t).sum(-1),
+        }
+
+    def ldr(
+        self, log_radiance: torch.Tensor, exposure_s: torch.Tensor, eexp: torch.Tensor
+    ) -> torch.Tensor:
+        """I_LDR = G(ln R + ln dt + ln E_exp): log_radiance [R, 3], exposure_s [R], eexp [R]."""
+        x = log_radiance + torch.log(exposure_s)[:, None] + torch.log(eexp.clamp(min=1e-6))[:, None]
+        return self.crf(x)
+
+    def update_grid(self, generator: torch.Generator | None = None) -> float:
+        step = (self.far - self.near) / self.n_samples  # a sample's length, world units
+        frac = self.grid.update(self.field.density, step, generator=generator)
+        self.use_grid = True
+        return frac
+
+
+def build_field(
+    kind: str, log_radiance_bias: float, res: int = 128, viewdirs: bool = False
+) -> nn.Module:
+    if kind == "tensorf":
+        return TensorVMField(res=res, viewdirs=viewdirs, log_radiance_bias=log_radiance_bias)
+    if kind == "mlp":
+        return MLPField(log_radiance_bias=log_radiance_bias)
+    raise ValueError(f"unknown field {kind!r}: tensorf or mlp")

@@ -1,0 +1,103 @@
+"""Volume rendering (the paper's Eq. 2) with stratified samples inside the field's box, and an
+occupancy grid that skips empty space (the field is evaluated only at occupied samples).
+
+Shapes: R rays, S samples per ray. Distances are in world units; points handed to the field are
+normalised to its box, [-1, 1]^3."""
+
+from __future__ import annotations
+
+import torch
+
+
+def ray_box(
+    o: torch.Tensor, d: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Entry and exit distances [R] of rays (o, d [R, 3]) through the box [lo, hi]; exit <=
+    entry for a miss."""
+    inv = 1.0 / torch.where(d.abs() < 1e-9, torch.full_like(d, 1e-9), d)
+    t1, t2 = (lo - o) * inv, (hi - o) * inv
+    return torch.minimum(t1, t2).amax(-1), torch.maximum(t1, t2).amin(-1)
+
+
+def stratified_samples(
+    near: torch.Tensor, far: torch.Tensor, n: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """[R, n] sorted distances, one uniform draw in each of n equal bins of [near, far]
+    (bin centres when generator is None)."""
+    u = torch.linspace(0, 1, n + 1, dtype=near.dtype, device=near.device)
+    left, width = u[:-1], u[1:] - u[:-1]
+    if generator is None:
+        jitter = torch.full((near.shape[0], n), 0.5, dtype=near.dtype, device=near.device)
+    else:
+        jitter = torch.rand((near.shape[0], n), generator=generator, dtype=near.dtype).to(
+            near.device
+        )
+    frac = left + jitter * width
+    return near[:, None] + (far - near)[:, None] * frac
+
+
+def composite(
+    sigma: torch.Tensor, radiance: torch.Tensor, delta: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Quadrature of Eq. 2: sigma [R, S] (1/world unit), radiance [R, S, 3] (linear), delta
+    [R, S] (world units) -> rendered radiance [R, 3] and weights [R, S]."""
+    alpha = 1.0 - torch.exp(-sigma * delta)
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1), -1)[
+        :, :-1
+    ]
+    w = alpha * trans
+    return (w[..., None] * radiance).sum(1), w
+
+
+def composite_reference(sigma, radiance, delta):
+    """Slow, obviously correct twin of composite: loops over rays and samples."""
+    R, S = sigma.shape
+    out = torch.zeros(R, 3, dtype=radiance.dtype)
+    weights = torch.zeros(R, S, dtype=sigma.dtype)
+    for r in range(R):
+        t = torch.tensor(1.0, dtype=sigma.dtype)
+        for s in range(S):
+            a = 1 - torch.exp(-sigma[r, s] * delta[r, s])
+            weights[r, s] = a * t
+            out[r] = out[r] + a * t * radiance[r, s]
+            t = t * (1 - a + 1e-10)
+    return out, weights
+
+
+class OccupancyGrid:
+    """A res^3 boolean grid over the field's box: a cell is occupied when its density, probed at
+    a few jittered points, could make a sample visibly opaque."""
+
+    def __init__(self, res: int = 64, device: str | torch.device = "cpu") -> None:
+        self.res = res
+        self.occupied = torch.ones(res, res, res, dtype=torch.bool, device=device)
+
+    @torch.no_grad()
+    def update(
+        self,
+        density_fn,
+        step_size: float,
+        threshold: float = 0.01,
+        generator: torch.Generator | None = None,
+        chunk: int = 65536,
+    ) -> float:
+        """Re-evaluate every cell; returns the occupied fraction. ``step_size`` is a sample's
+        length in world units, so a sample's opacity is alpha = 1 - exp(-sigma * step)."""
+        r = self.res
+        idx = torch.stack(torch.meshgrid(*[torch.arange(r)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        occ = torch.zeros(r**3, dtype=torch.bool)
+        for _ in range(2):
+            jit = torch.rand(idx.shape, generator=generator)
+            x = ((idx + jit) / r * 2 - 1).to(self.occupied.device)
+            for a in range(0, len(x), chunk):
+                sig = density_fn(x[a : a + chunk]).cpu()
+                occ[a : a + chunk] |= (1 - torch.exp(-sig * step_size)) > threshold
+        grid = occ.view(r, r, r).float()[None, None]
+        grid = torch.nn.functional.max_pool3d(grid, 3, stride=1, padding=1)[0, 0] > 0  # dilate
+        self.occupied = grid.to(self.occupied.device)
+        return float(self.occupied.float().mean())
+
+    def lookup(self, x: torch.Tensor) -> torch.Tensor:
+        """x [..., 3] in [-1, 1] -> bool [...]."""
+        i = ((x + 1) * 0.5 * self.res).long().clamp(0, self.res - 1)
+        return self.occupied[i[..., 0], i[..., 1], i[..., 2]]

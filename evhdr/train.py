@@ -1,0 +1,313 @@
+"""Training: sample event pairs, render both rays, apply L_e, L_c (both rays) and L_u.
+
+Each step draws its batch from a generator seeded by (seed, step), so a run resumed from a
+checkpoint takes the same steps as an uninterrupted one."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import yaml
+
+from capture.errors import EvhdrError
+from evhdr.config import TrainConfig
+from evhdr.crf import CRF
+from evhdr.data import TrainData, frustum_aabb, load_dataset
+from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
+from evhdr.model import EvHDRModel, build_field
+from evhdr.rays import pixel_rays
+
+CHECKPOINT = "checkpoint.pt"
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise EvhdrError("device cuda was asked for but no CUDA GPU is available.")
+    return torch.device(name)
+
+
+def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
+    near, far = data.depth_range
+    aabb = frustum_aabb(data.K, data.c2w, data.width, data.height, far)
+    bias = -math.log(float(data.exposure_s.median()))  # G's input starts near 0: mid-grey
+    res = cfg.grid_res_start if cfg.upsample_at else cfg.grid_res
+    field = build_field(cfg.field, bias, res, cfg.viewdirs)
+    crf = CRF(cfg.crf_hidden, cfg.crf_monotone)
+    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, max(cfg.occupancy_res, 8))
+
+
+def make_optimizer(cfg: TrainConfig, model: EvHDRModel) -> torch.optim.Optimizer:
+    grid = [p for n, p in model.named_parameters() if ".planes." in n or ".lines." in n]
+    ids = {id(p) for p in grid}
+    rest = [p for p in model.parameters() if id(p) not in ids]
+    groups = [{"params": rest, "lr": cfg.lr_start, "base": cfg.lr_start}]
+    if grid:
+        groups.append({"params": grid, "lr": cfg.grid_lr, "base": cfg.grid_lr})
+    return torch.optim.Adam(groups, betas=(0.9, 0.99))
+
+
+def grid_resolution(cfg: TrainConfig, step: int) -> int:
+    """tensorf resolution at a step: geometric growth from grid_res_start to grid_res."""
+    if not cfg.upsample_at:
+        return cfg.grid_res
+    k = sum(step >= s for s in cfg.upsample_at)
+    n = len(cfg.upsample_at)
+    return int(round(cfg.grid_res_start * (cfg.grid_res / cfg.grid_res_start) ** (k / n)))
+
+
+def event_weight(cfg: TrainConfig, step: int) -> float:
+    a, b = cfg.event_warmup
+    if step >= b:
+        return cfg.w_event
+    return 0.0 if step < a else cfg.w_event * (step - a) / max(b - a, 1)
+
+
+def set_lr(opt: torch.optim.Optimizer, cfg: TrainConfig, step: int) -> None:
+    """Exponential decay from lr to lr_final over cfg.iters steps."""
+    f = (cfg.lr_end / cfg.lr_start) ** min(step / max(cfg.iters, 1), 1.0)
+    for g in opt.param_groups:
+        g["lr"] = g["base"] * f
+
+
+@dataclass
+class Batch:
+    o: torch.Tensor  # [2B, 3] rays of frame i then frame j
+    d: torch.Tensor
+    target: torch.Tensor  # [2B, 3] LDR
+    exposure_s: torch.Tensor  # [2B]
+    eexp: torch.Tensor  # [2B]
+    channel: torch.Tensor  # [B]
+    counts: torch.Tensor  # [B]
+
+
+def sample_batch(
+    data: TrainData,
+    pair_ids: torch.Tensor,
+    pixels: torch.Tensor,
+    n: int,
+    g: torch.Generator,
+    use_eexp: bool,
+) -> Batch:
+    k = pair_ids[torch.randint(len(pair_ids), (n,), generator=g)]
+    pix = pixels[torch.randint(len(pixels), (n,), generator=g)]
+    v, u = pix // data.width, pix % data.width
+    fi, fj = data.pairs[k, 0], data.pairs[k, 1]
+    f = torch.cat([fi, fj])
+    uu, vv = torch.cat([u, u]), torch.cat([v, v])
+    o, d = pixel_rays(data.K, data.c2w[f], uu, vv)
+    eexp = data.eexp[f, vv, uu] if use_eexp else torch.ones(2 * n)
+    return Batch(
+        o,
+        d,
+        data.frames[f, vv, uu],
+        data.exposure_s[f],
+        eexp,
+        data.channel[v, u],
+        data.counts[k, v, u].float(),
+    )
+
+
+class Trainer:
+    def __init__(self, dataset: str | Path, out: str | Path, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.out = Path(out)
+        self.data = load_dataset(dataset)
+        self.dataset_path = str(dataset)
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
+        self.device = pick_device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        self.model = build_model(cfg, self.data).to(self.device)
+        self.opt = make_optimizer(cfg, self.model)
+        self.step = 0
+        self.elapsed = 0.0
+        train = set(cfg.train_frames(self.data.n_frames))
+        p = self.data.pairs
+        keep = [k for k in range(len(p)) if int(p[k, 0]) in train and int(p[k, 1]) in train]
+        if not keep:
+            raise EvhdrError(
+                f"{dataset}: no inter-frame pair joins two training frames; slice "
+                "with --pair-steps 1,2 when holding out every other frame."
+            )
+        self.pair_ids = torch.tensor(keep)
+        self.pixels = torch.nonzero(self.data.valid.reshape(-1))[:, 0]
+        self.theta = cfg.theta or self.data.theta
+        self.history: list[dict] = []
+
+    # --- checkpoints -------------------------------------------------------------------
+    def save(self) -> Path:
+        self.out.mkdir(parents=True, exist_ok=True)
+        state = {
+            "model": self.model.state_dict(),
+            "opt": self.opt.state_dict(),
+            "step": self.step,
+            "elapsed": self.elapsed,
+            "grid": self.model.grid.occupied.cpu(),
+            "use_grid": self.model.use_grid,
+            "config": self.cfg.model_dump(),
+            "dataset": self.dataset_path,
+            "history": self.history,
+        }
+        tmp = self.out / (CHECKPOINT + ".partial")
+        torch.save(state, tmp)
+        os.replace(tmp, self.out / CHECKPOINT)
+        return self.out / CHECKPOINT
+
+    def load(self, path: Path) -> None:
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        res = grid_resolution(self.cfg, state["step"])
+        if self.cfg.field == "tensorf" and res != self.model.field.res:
+            self.model.field.upsample(res)
+            self.opt = make_optimizer(self.cfg, self.model)
+        self.model.load_state_dict(state["model"])
+        self.opt.load_state_dict(state["opt"])
+        self.step, self.elapsed = state["step"], state["elapsed"]
+        self.model.grid.occupied = state["grid"].to(self.device)
+        self.model.use_grid = state["use_grid"]
+        self.history = state.get("history", [])
+
+    # --- one step ------------------------------------------------------------------------
+    def train_step(self) -> dict[str, float]:
+        cfg, m = self.cfg, self.model
+        g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
+        if (
+            cfg.occupancy_res
+            and self.step >= cfg.occupancy_from
+            and (self.step - cfg.occupancy_from) % cfg.occupancy_every == 0
+        ):
+            m.update_grid(g)
+        res = grid_resolution(cfg, self.step)
+        if cfg.field == "tensorf" and res != m.field.res:
+            m.field.upsample(res)  # new parameter shapes: a fresh optimiser state
+            self.opt = make_optimizer(cfg, m)
+        set_lr(self.opt, cfg, self.step)
+        b = sample_batch(self.data, self.pair_ids, self.pixels, cfg.batch_pixels, g, cfg.use_eexp)
+        dev = self.device
+        out = m.render_rays(b.o.to(dev), b.d.to(dev), generator=g)
+        lr = out["log_radiance"]
+        n = cfg.batch_pixels
+        l_e = event_loss(lr[:n], lr[n:], b.channel.to(dev), b.counts.to(dev), self.theta)
+        pred = m.ldr(lr, b.exposure_s.to(dev), b.eexp.to(dev))
+        l_c = frame_loss(pred, b.target.to(dev))
+        l_u = unit_exposure_loss(m.crf)
+        loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
+        if cfg.w_tv > 0 and hasattr(m.field, "tv_loss"):
+            loss = loss + cfg.w_tv * m.field.tv_loss()
+        if cfg.w_l1 > 0 and hasattr(m.field, "l1_loss"):
+            loss = loss + cfg.w_l1 * m.field.l1_loss()
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss became {float(loss.detach())} at step {self.step}")
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.step += 1
+        self.last = {
+            k: float(v.detach())
+            for k, v in (("loss", loss), ("L_e", l_e), ("L_c", l_c), ("L_u", l_u))
+        }
+        return self.last
+
+    # --- the loop ------------------------------------------------------------------------
+    def fit(self, progress: bool = True, callback=None) -> dict:
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(), sort_keys=False))
+        bar = _Progress(cfg.iters, self.step, enabled=progress)
+        last = {}
+        start_wall = time.monotonic() - self.elapsed
+        first_loss = None
+        if self.step == 0:
+            self.save()  # a good state to fall back to from the very first step
+        try:
+            while self.step < cfg.iters:
+                if cfg.minutes and (time.monotonic() - start_wall) > cfg.minutes * 60:
+                    break
+                try:
+                    last = self.train_step()
+                except FloatingPointError as exc:
+                    raise EvhdrError(
+                        f"training stopped: {exc}; the last good checkpoint is "
+                        f"kept in {self.out / CHECKPOINT} (try a lower lr)."
+                    ) from None
+                first_loss = first_loss or last["loss"]
+                if last["loss"] > 1e4 * max(first_loss, 1e-3):
+                    raise EvhdrError(
+                        f"training stopped: the loss exploded to {last['loss']:.3g}"
+                        f" at step {self.step}; the last good checkpoint is kept in"
+                        f" {self.out / CHECKPOINT} (try a lower lr)."
+                    )
+                self.elapsed = time.monotonic() - start_wall
+                rays = 2 * cfg.batch_pixels
+                bar.update(self.step, last, rays)
+                if callback is not None:
+                    callback(self)
+                if self.step % cfg.checkpoint_every == 0:
+                    self.save()
+        finally:
+            bar.close()
+        self.save()
+        summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2), **last}
+        (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
+        return summary
+
+
+class _Progress:
+    def __init__(self, total: int, done: int, enabled: bool) -> None:
+        self.enabled = enabled
+        self._t0, self._done0 = time.monotonic(), done
+        if enabled:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.p = Progress(
+                TextColumn("train"),
+                BarColumn(),
+                TextColumn("{task.completed}/{task.total}"),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[info]}"),
+                transient=False,
+            )
+            self.task = self.p.add_task("train", total=total, completed=done, info="")
+            self.p.start()
+
+    def update(self, step: int, losses: dict, rays_per_step: int) -> None:
+        if not self.enabled:
+            return
+        dt = max(time.monotonic() - self._t0, 1e-6)
+        rate = (step - self._done0) * rays_per_step / dt
+        info = " ".join(f"{k}={v:.4f}" for k, v in losses.items()) + f" {rate:.0f} rays/s"
+        self.p.update(self.task, completed=step, info=info)
+
+    def close(self) -> None:
+        if self.enabled:
+            self.p.stop()
+
+
+def train(
+    dataset: str | Path,
+    out: str | Path,
+    cfg: TrainConfig,
+    resume: bool = False,
+    progress: bool = True,
+    callback=None,
+) -> Trainer:
+    """Train (or resume) a run in ``out``; returns the trainer holding the model."""
+    t = Trainer(dataset, out, cfg)
+    ck = Path(out) / CHECKPOINT
+    if resume:
+        if not ck.exists():
+            raise EvhdrError(f"{ck}: nothing to resume; start without --resume.")
+        t.load(ck)
+    elif ck.exists():
+        raise EvhdrError(
+            f"{out} already holds a run; pass --resume to continue it or choose another --out."
+        )
+    t.fit(progress=progress, callback=callback)
+    return t

@@ -1,0 +1,109 @@
+"""Unit tests of the functional core: rays, compositing, CRF, losses, metrics."""
+
+import numpy as np
+import pytest
+import torch
+
+from calibrate.camera import Camera, camera_rays
+from evhdr.crf import CRF, monotonicity
+from evhdr.losses import event_loss, unit_exposure_loss
+from evhdr.metrics import fit_scale, hdr_metrics
+from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
+from evhdr.render import composite, composite_reference
+
+
+def _K(w=8, h=6, f=5.0):
+    return torch.tensor([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+
+
+def test_ray_through_pixel_centre_projects_to_centre():
+    K = _K()
+    o, d = pixel_rays(K, torch.eye(4), torch.tensor([0, 7]), torch.tensor([0, 5]))
+    uv = (K @ (d / d[:, 2:]).T).T[:, :2]
+    assert torch.allclose(uv, torch.tensor([[0.5, 0.5], [7.5, 5.5]]))
+    # the middle of an even-sized image lies between pixels: no ray is exactly on-axis
+    _, d = image_rays(K, torch.eye(4), 8, 6)
+    assert torch.all(d[:, 0].abs() > 1e-6)
+
+
+def test_torch_rays_match_the_numpy_camera():
+    cam = Camera(8, 6, 5.0, 5.5, 4.1, 2.9)
+    K = torch.tensor(cam.K, dtype=torch.float64)
+    _, d = image_rays(K, torch.eye(4, dtype=torch.float64), 8, 6)
+    assert np.allclose(d.numpy(), camera_rays(cam).reshape(-1, 3), atol=1e-9)
+
+
+def test_downscaled_render_keeps_the_field_of_view():
+    K = _K(346, 260, 200.0)
+    _, full = image_rays(K, torch.eye(4), 346, 260)
+    _, half = image_rays(scale_intrinsics(K, 0.5), torch.eye(4), 173, 130)
+    # the outermost pixel edges coincide: corner rays differ by at most half a coarse pixel
+    cf, ch = full.reshape(260, 346, 3)[0, 0], half.reshape(130, 173, 3)[0, 0]
+    assert torch.acos((cf * ch).sum()) < 1.0 / 100.0
+    span_full = torch.acos((full[0] * full[-1]).sum())
+    span_half = torch.acos((half[0] * half[-1]).sum())
+    assert abs(float(span_full - span_half)) < 0.01
+
+
+def test_composite_matches_reference_with_gradients():
+    g = torch.Generator().manual_seed(0)
+    sigma = torch.rand(4, 7, generator=g, dtype=torch.float64).requires_grad_()
+    rad = torch.rand(4, 7, 3, generator=g, dtype=torch.float64).requires_grad_()
+    delta = torch.rand(4, 7, generator=g, dtype=torch.float64)
+    a, wa = composite(sigma, rad, delta)
+    b, wb = composite_reference(sigma, rad, delta)
+    assert torch.allclose(a, b) and torch.allclose(wa, wb)
+    ga = torch.autograd.grad(a.sum(), (sigma, rad))
+    gb = torch.autograd.grad(b.sum(), (sigma, rad))
+    assert all(torch.allclose(x, y) for x, y in zip(ga, gb, strict=True))
+
+
+def test_monotone_crf_stays_increasing_for_any_weights():
+    crf = CRF(monotone=True)
+    with torch.no_grad():
+        for p in crf.parameters():
+            p.normal_(0, 3)
+    assert monotonicity(crf.curve(torch.linspace(-20, 20, 400))) == 1.0
+    free = CRF(monotone=False)
+    with torch.no_grad():
+        for p in free.parameters():
+            p.normal_(0, 3)
+    assert monotonicity(free.curve(torch.linspace(-20, 20, 400))) < 1.0
+
+
+def test_every_crf_head_is_trained_by_its_channel():
+    # the authors' code regularised heads it never used; here channel c drives head c only
+    crf = CRF()
+    x = torch.zeros(5, 3)
+    x[:, 2] = 1.0
+    crf(x)[:, 2].sum().backward()
+    assert crf.w1.grad[2].abs().sum() > 0
+    assert crf.w1.grad[:2].abs().sum() == 0
+    crf.zero_grad()
+    with torch.no_grad():
+        crf.b2.fill_(1.0)  # G(0) != 0.5 on every channel: L_u must pull every head
+    unit_exposure_loss(crf).backward()
+    assert torch.all(crf.b2.grad.abs() > 0)
+
+
+def test_event_loss_uses_each_pixels_bayer_channel():
+    li = torch.zeros(2, 3)
+    lj = torch.zeros(2, 3)
+    lj[:, 1] = 0.3  # only green brightened, by one threshold
+    counts = torch.tensor([0.0, 1.0])
+    channel = torch.tensor([0, 1])  # an R pixel saw no event, a G pixel saw one
+    assert float(event_loss(li, lj, channel, counts, 0.3)) == pytest.approx(0.0, abs=1e-9)
+    wrong = torch.tensor([1, 0])
+    assert float(event_loss(li, lj, wrong, counts, 0.3)) == pytest.approx(1.0)
+
+
+def test_hdr_metrics_scale_fit_and_identity():
+    rng = np.random.default_rng(0)
+    gt = np.exp(rng.normal(0, 2, (16, 16, 3))).astype(np.float32)
+    m = hdr_metrics(gt, gt)
+    assert m["hdr_psnr"] == float("inf") and m["hdr_ssim"] == pytest.approx(1.0)
+    pred = gt / 7.0
+    assert fit_scale(pred, gt) == pytest.approx(7.0, rel=1e-5)
+    m = hdr_metrics(pred, gt)
+    assert m["hdr_psnr"] > 80 and m["hdr_psnr_raw"] < 30
+    assert m["hdr_lpips"] == "n/a" or isinstance(m["hdr_lpips"], float)

@@ -1,0 +1,135 @@
+"""End-to-end model tests on a tiny simulated dataset (CPU, a few hundred steps)."""
+
+import numpy as np
+import pytest
+import torch
+
+from capture.errors import EvhdrError
+from capture.exr import read_exr
+from evhdr.crf import monotonicity
+from evhdr.export import load_run, render_image, render_views
+from evhdr.metrics import fit_scale, hdr_metrics
+from evhdr.train import train
+from tests.evhdr.conftest import tiny_config
+
+VIEWS = (3, 12, 20)
+
+
+def _renders(trainer_or_run, views=VIEWS):
+    m, d = trainer_or_run.model, trainer_or_run.data
+    return [render_image(m, d.K, d.c2w[v], d.width, d.height)["radiance"] for v in views]
+
+
+@pytest.fixture(scope="module")
+def full_run(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run_full")
+    return train(tiny_dataset["path"], out, tiny_config(), progress=False), out
+
+
+@pytest.fixture(scope="module")
+def frames_only_run(tiny_dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run_frames")
+    return train(tiny_dataset["path"], out, tiny_config(w_event=0.0), progress=False), out
+
+
+def test_hdr_psnr_rises_above_floor(full_run, tiny_dataset):
+    t, _ = full_run
+    gt = tiny_dataset["hdr"][list(VIEWS)]
+    pred = np.stack(_renders(t))
+    s = fit_scale(pred, gt)
+    psnr = np.mean([hdr_metrics(p, g, scale=s)["hdr_psnr"] for p, g in zip(pred, gt, strict=True)])
+    print(f"tiny run HDR PSNR (scale-fitted): {psnr:.2f} dB after {t.step} steps")
+    assert psnr > 18.0
+
+
+def test_event_loss_helps_the_over_exposed_region(full_run, frames_only_run, tiny_dataset):
+    gt = tiny_dataset["hdr"][list(VIEWS)]
+    frames = tiny_dataset["sim"].recording.frames[list(VIEWS)]
+    sat = np.repeat((frames.min(-1) >= 250)[..., None], 3, -1)
+    assert sat.mean() > 0.02
+
+    def sat_psnr(run):
+        pred = np.stack(_renders(run))
+        s = fit_scale(pred, gt)
+        from evhdr.metrics import psnr, tonemap_pair
+
+        a, b = tonemap_pair(pred * s, gt)
+        return psnr(a[sat], b[sat])
+
+    with_ev, without = sat_psnr(full_run[0]), sat_psnr(frames_only_run[0])
+    print(f"over-exposed pixels, HDR PSNR: with events {with_ev:.2f} dB, without {without:.2f}")
+    assert with_ev > without + 1.0
+
+
+def test_learned_crf_is_monotone_and_close_to_truth(full_run, tiny_dataset):
+    t, _ = full_run
+    crf_csv = np.loadtxt(tiny_dataset["gt"] / "crf.csv", delimiter=",", skiprows=1)
+    gt = tiny_dataset["hdr"][list(VIEWS)]
+    s = fit_scale(np.stack(_renders(t)), gt)
+    # the learned G sees ln(R_pred dt) = ln(R_gt dt) - ln s
+    pred = t.model.crf.curve(torch.tensor(crf_csv[:, 0] - np.log(s), dtype=torch.float32))
+    truth = crf_csv[:, 1:]
+    covered = (truth > 0.05) & (truth < 0.95)
+    rms = float(np.sqrt(np.mean((pred.numpy() - truth)[covered] ** 2)))
+    print(f"CRF RMS error over the covered range (gamma 2.2 truth): {rms:.3f}")
+    assert monotonicity(t.model.crf.curve(torch.linspace(-30, 30, 600))) == 1.0
+    assert rms < 0.08
+
+
+def test_killed_and_resumed_run_matches_uninterrupted(tiny_dataset, tmp_path):
+    cfg = tiny_config(
+        iters=30,
+        upsample_at=[10],
+        occupancy_from=15,
+        occupancy_every=10,
+        event_warmup=(0, 5),
+        checkpoint_every=12,
+    )
+    a = train(tiny_dataset["path"], tmp_path / "a", cfg, progress=False)
+
+    def kill_at_18(trainer):
+        if trainer.step == 18:
+            raise KeyboardInterrupt  # as Ctrl-C / a kill: no final save, step-12 checkpoint
+
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_dataset["path"], tmp_path / "b", cfg, progress=False, callback=kill_at_18)
+    assert torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["step"] == 12
+    b = train(tiny_dataset["path"], tmp_path / "b", cfg, resume=True, progress=False)
+    sa, sb = a.model.state_dict(), b.model.state_dict()
+    assert sa.keys() == sb.keys()
+    assert all(torch.allclose(sa[k], sb[k], atol=1e-6) for k in sa)
+
+
+def test_existing_run_is_not_overwritten(full_run, tiny_dataset):
+    _, out = full_run
+    with pytest.raises(EvhdrError, match="already holds a run"):
+        train(tiny_dataset["path"], out, tiny_config(), progress=False)
+
+
+def test_exploding_loss_stops_with_message_and_keeps_checkpoint(tiny_dataset, tmp_path):
+    cfg = tiny_config(
+        iters=60, lr=1e4, lr_final=1e4, grid_lr=1e4, checkpoint_every=2, upsample_at=[]
+    )
+    with pytest.raises(EvhdrError, match="training stopped") as err:
+        train(tiny_dataset["path"], tmp_path / "boom", cfg, progress=False)
+    assert "last good checkpoint" in str(err.value)
+    state = torch.load(tmp_path / "boom" / "checkpoint.pt", weights_only=False)
+    assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+
+
+def test_render_writes_exr_that_reads_back(full_run, tmp_path):
+    _, out = full_run
+    run = load_run(out)
+    summary = render_views(run, tmp_path / "r", "train", exposures_s=[0.005, 0.02], scale=0.5)
+    assert summary["size"] == "32x24"
+    name = str(int(run.data.timestamps_us[0]))
+    exr = read_exr(tmp_path / "r" / "hdr" / f"{name}.exr")
+    direct = render_image(
+        run.model, run.data.K * torch.tensor([[0.5], [0.5], [1.0]]), run.data.c2w[0], 32, 24
+    )["radiance"]
+    assert exr.dtype == np.float32 and np.allclose(exr, direct, rtol=1e-5, atol=1e-6)
+    assert (tmp_path / "r" / "ldr" / f"{name}_5000us.png").exists()
+    assert (tmp_path / "r" / "ldr" / f"{name}_20000us.png").exists()
+    assert (tmp_path / "r" / "crf.csv").exists() and (tmp_path / "r" / "crf.png").exists()
+    path = render_views(run, tmp_path / "p", "path", scale=0.5)
+    assert path["views"] == 60 and (tmp_path / "p" / "path.mp4").stat().st_size > 1000
