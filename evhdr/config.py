@@ -31,8 +31,10 @@ class TrainConfig(BaseModel):
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(None, gt=0, description="wall-time budget; stops early")
     lr: float | None = Field(
-        None, gt=0, description="initial lr of networks and CRF; None = the field's default: "
-        "mlp 5e-4 (the paper's), tensorf 5e-3 (its tiny MLP needs more for a short run)"
+        None,
+        gt=0,
+        description="initial lr of networks and CRF; None = the field's default: "
+        "mlp 5e-4 (the paper's), tensorf 5e-3 (its tiny MLP needs more for a short run)",
     )
     lr_final: float | None = Field(
         None, gt=0, description="lr at the last step (exponential decay); None = lr / 10"
