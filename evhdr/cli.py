@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from calibrate.cli import register as register_calibrate
 from capture.cli import register as register_capture
 from evhdr.commands import register as register_model
 from reconstruct.cli import register as register_slice
@@ -15,6 +16,7 @@ app = typer.Typer(
     add_completion=False,
 )
 register_capture(app)
+register_calibrate(app)
 register_slice(app)
 register_model(app)
 

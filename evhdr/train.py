@@ -247,8 +247,8 @@ class Trainer:
                 self.elapsed = time.monotonic() - start_wall
                 rays = 2 * cfg.batch_pixels
                 bar.update(self.step, last, rays)
-                if callback is not None:
-                    callback(self)
+                if callback is not None and callback(self):
+                    break  # the callback asked to stop
                 if self.step % cfg.checkpoint_every == 0:
                     self.save()
         finally:

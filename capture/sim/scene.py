@@ -134,7 +134,7 @@ class Scene:
         return out, best
 
     def _shade(self, m: Material, p: np.ndarray, normal: np.ndarray, uv: np.ndarray):
-        tex = sample(self.textures[m.texture], uv[:, 0] * m.scale, uv[:, 1] * m.scale)
+        tex = sample(self.textures[m.texture], uv[:, 0] * m.scale + 0.5, uv[:, 1] * m.scale + 0.5)
         tint = np.asarray(m.tint, np.float32)
         if m.emission > 0:
             return (m.emission * (0.4 + tex) * tint).astype(np.float32)
@@ -147,49 +147,47 @@ class Scene:
         return (tex * tint * irr[:, None].astype(np.float32)).astype(np.float32)
 
 
-def _room(mats: dict[str, Material]) -> list:
+def _room(mat) -> list:
     x, y, z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
     return [
-        Quad((0, 1.0, 0.0), x, y, 2.5, 2.5, mats["floor"]),
-        Quad((0, 1.0, 2.6), x, y, 2.5, 2.5, mats["ceiling"]),
-        Quad((0, 3.2, 1.3), x, z, 2.5, 1.3, mats["back"]),
-        Quad((-2.2, 1.0, 1.3), y, z, 2.5, 1.3, mats["side"]),
-        Quad((2.2, 1.0, 1.3), y, z, 2.5, 1.3, mats["side2"]),
-        Quad((0, -1.4, 1.3), x, z, 2.5, 1.3, mats["side"]),
+        Quad((0, 1.0, 0.0), x, y, 2.5, 2.5, mat((0.55, 0.5, 0.45), 5.0)),  # floor
+        Quad((0, 1.0, 2.6), x, y, 2.5, 2.5, mat((0.5, 0.5, 0.5), 5.0)),  # ceiling
+        Quad((0, 3.2, 1.3), x, z, 2.5, 1.3, mat((0.7, 0.68, 0.6), 5.0)),  # back wall
+        Quad((-2.2, 1.0, 1.3), y, z, 2.5, 1.3, mat((0.45, 0.5, 0.6), 5.0)),
+        Quad((2.2, 1.0, 1.3), y, z, 2.5, 1.3, mat((0.6, 0.55, 0.5), 5.0)),
+        Quad((0, -1.4, 1.3), x, z, 2.5, 1.3, mat((0.45, 0.5, 0.6), 5.0)),
     ]
 
 
 def build_scene(name: str = "desk", seed: int = 0) -> Scene:
-    """A built-in scene by name: "desk" (default), "studio", "calibration-board" lives in
-    capture.sim.board."""
+    """A built-in scene by name: "desk" (default) or "studio". Every surface has its own
+    texture, one tile over the whole surface, so nothing repeats (repetition confuses SfM)."""
     rng = np.random.default_rng(1000 + seed)
-    textures = [noise_texture(rng) for _ in range(6)]
-    m = {
-        "floor": Material(0, 1.6, (0.55, 0.5, 0.45)),
-        "ceiling": Material(1, 1.0, (0.5, 0.5, 0.5)),
-        "back": Material(2, 1.4, (0.7, 0.68, 0.6)),
-        "side": Material(3, 1.2, (0.45, 0.5, 0.6)),
-        "side2": Material(4, 1.2, (0.6, 0.55, 0.5)),
-    }
+    textures: list[np.ndarray] = []
+
+    def mat(tint, size_m: float, emission: float = 0.0) -> Material:
+        textures.append(noise_texture(rng, size=512, octaves=6))
+        return Material(len(textures) - 1, 1.0 / size_m, tint, emission)
+
     x, z = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0)
     if name == "desk":
-        prims = _room(m) + [
-            Box((-1.1, 1.4, 0.0), (1.1, 2.4, 0.72), Material(5, 2.5, (0.6, 0.4, 0.25))),
-            Box((-0.75, 1.6, 0.72), (-0.3, 2.0, 1.05), Material(1, 4.0, (0.3, 0.55, 0.85))),
-            Sphere((0.35, 1.8, 0.94), 0.22, Material(4, 5.0, (0.9, 0.35, 0.3))),
-            Box((0.7, 1.95, 0.72), (0.95, 2.2, 1.25), Material(3, 5.0, (0.85, 0.85, 0.8))),
+        prims = _room(mat) + [
+            Box((-1.1, 1.4, 0.0), (1.1, 2.4, 0.72), mat((0.6, 0.4, 0.25), 2.5)),
+            Box((-0.75, 1.6, 0.72), (-0.3, 2.0, 1.05), mat((0.3, 0.55, 0.85), 1.0)),
+            Sphere((0.35, 1.8, 0.94), 0.22, mat((0.9, 0.35, 0.3), 1.4)),
+            Box((0.7, 1.95, 0.72), (0.95, 2.2, 1.25), mat((0.85, 0.85, 0.8), 1.0)),
             # a bright textured window / lamp panel: the over-exposed region
-            Quad((0.55, 3.19, 1.55), x, z, 0.55, 0.4, Material(0, 3.0, (1.0, 0.95, 0.85), 22.0)),
+            Quad((0.55, 3.19, 1.55), x, z, 0.55, 0.4, mat((1.0, 0.95, 0.85), 1.1, 22.0)),
         ]
         lights = [((0.5, 2.6, 1.9), 1.6), ((-1.0, 0.0, 2.3), 0.5)]
         return Scene(name, prims, lights, textures)
     if name == "studio":
-        prims = _room(m) + [
-            Sphere((-0.6, 1.9, 0.45), 0.45, Material(5, 3.0, (0.8, 0.8, 0.75))),
-            Sphere((0.55, 1.5, 0.3), 0.3, Material(2, 5.0, (0.3, 0.7, 0.4))),
-            Box((0.2, 2.2, 0.0), (1.2, 2.8, 0.9), Material(1, 3.0, (0.7, 0.45, 0.7))),
-            Quad((-1.0, 3.19, 1.7), x, z, 0.45, 0.35, Material(3, 3.0, (0.9, 0.95, 1.0), 30.0)),
-            Quad((1.2, 3.19, 1.5), x, z, 0.3, 0.5, Material(4, 3.0, (1.0, 0.85, 0.7), 15.0)),
+        prims = _room(mat) + [
+            Sphere((-0.6, 1.9, 0.45), 0.45, mat((0.8, 0.8, 0.75), 2.9)),
+            Sphere((0.55, 1.5, 0.3), 0.3, mat((0.3, 0.7, 0.4), 1.9)),
+            Box((0.2, 2.2, 0.0), (1.2, 2.8, 0.9), mat((0.7, 0.45, 0.7), 1.2)),
+            Quad((-1.0, 3.19, 1.7), x, z, 0.45, 0.35, mat((0.9, 0.95, 1.0), 0.9, 30.0)),
+            Quad((1.2, 3.19, 1.5), x, z, 0.3, 0.5, mat((1.0, 0.85, 0.7), 1.0, 15.0)),
         ]
         lights = [((-0.8, 2.6, 2.0), 1.4), ((1.0, 2.5, 1.6), 0.8)]
         return Scene(name, prims, lights, textures, look_at=(0.0, 2.0, 0.8))

@@ -50,8 +50,8 @@ class HandheldTrajectory:
         offset = np.array(
             [
                 -0.5 * self.sweep_m * np.cos(w),
-                0.15 * self.sweep_m * np.sin(2 * w),
-                0.12 * self.sweep_m * np.sin(1.3 * w),
+                0.2 * self.sweep_m * np.sin(2 * w),
+                0.25 * self.sweep_m * np.sin(1.3 * w),
             ]
         )
         pos = np.asarray(self.centre, float) + offset

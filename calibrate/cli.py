@@ -1,0 +1,41 @@
+"""CLI commands of the calibration stage: ``evhdr calibrate poses`` (and intrinsics)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from capture.errors import user_errors
+
+calibrate_app = typer.Typer(help="Camera intrinsics and poses.", no_args_is_help=True)
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(calibrate_app, name="calibrate")
+
+
+@calibrate_app.command("poses")
+@user_errors
+def poses_cmd(
+    recording: Path = typer.Argument(..., help="the .aedat4 recording"),
+    camera: Path = typer.Option(..., "--camera", help="camera.json, transforms.json or DV XML"),
+    out: Path = typer.Option(..., "--out", help="output folder (transforms.json, sparse/)"),
+    frames: int = typer.Option(35, "--frames", help="frames to pick, evenly in time"),
+    skip_blurry: bool = typer.Option(False, help="take the sharpest of each pick's neighbours"),
+    allow_drop: bool = typer.Option(False, help="keep going when some frames do not register"),
+) -> None:
+    """Estimate camera poses with COLMAP (intrinsics held fixed)."""
+    from calibrate.camera import load_camera
+    from calibrate.colmap import estimate_poses
+
+    r = estimate_poses(recording, load_camera(camera), out, frames, skip_blurry, allow_drop)
+    t = r.timings_s
+    typer.echo(
+        f"registered {len(r.registered)} of {r.requested} frames "
+        f"(reprojection {r.mean_reprojection_px:.2f} px; extraction "
+        f"{t['extraction_s']:.1f} s, matching {t['matching_s']:.1f} s, mapping "
+        f"{t['mapping_s']:.1f} s); poses in {out / 'transforms.json'}"
+    )
+    if r.missing:
+        typer.echo(f"warning: not registered (timestamp_us): {r.missing}")

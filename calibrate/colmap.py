@@ -1,0 +1,234 @@
+"""Camera poses with COLMAP (pycolmap): frames picked evenly in time, undistorted, SIFT on
+the CPU, exhaustive matching (sequential for long videos), incremental mapping with the
+intrinsics held fixed. COLMAP's camera axes are OpenCV's, and its pixel convention (centres at
+i + 0.5) is ours, so K passes through unchanged."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from calibrate.camera import Camera
+from calibrate.poses import write_transforms
+from capture.aedat4 import read_aedat4
+from capture.errors import EvhdrError
+
+
+@dataclass
+class PoseResult:
+    folder: Path
+    requested: int
+    registered: list[int]  # timestamps_us of registered frames
+    missing: list[int]
+    timings_s: dict[str, float] = field(default_factory=dict)
+    mean_reprojection_px: float = 0.0
+    features: dict[int, int] = field(default_factory=dict)
+
+
+def sharpness(img: np.ndarray) -> float:
+    """Variance of the Laplacian of the grey image (higher = sharper)."""
+    g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 and img.shape[2] == 3 else img
+    return float(cv2.Laplacian(g, cv2.CV_64F).var())
+
+
+def pick_frames(t_us: np.ndarray, images: np.ndarray, n: int, skip_blurry: bool) -> np.ndarray:
+    """n frame indices evenly spread in time; with skip_blurry, each pick moves to the sharpest
+    of itself and its two neighbours."""
+    n = min(n, len(t_us))
+    targets = np.linspace(t_us[0], t_us[-1], n)
+    idx = np.unique(np.abs(t_us[None, :] - targets[:, None]).argmin(1))
+    if skip_blurry:
+        out = []
+        for i in idx:
+            cand = [j for j in (i - 1, i, i + 1) if 0 <= j < len(t_us) and j not in out]
+            out.append(max(cand, key=lambda j: sharpness(images[j])))
+        idx = np.array(sorted(set(out)))
+    return idx
+
+
+def estimate_poses(
+    recording: str | Path,
+    camera: Camera,
+    out: str | Path,
+    n_frames: int = 35,
+    skip_blurry: bool = False,
+    allow_drop: bool = False,
+) -> PoseResult:
+    import pycolmap
+
+    out = Path(out)
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "images").mkdir(parents=True)
+    rec = read_aedat4(recording, need_frames=True)
+    if (rec.width, rec.height) != (camera.width, camera.height):
+        raise EvhdrError(
+            f"camera is {camera.width}x{camera.height} but {recording} is "
+            f"{rec.width}x{rec.height}; use the calibration of this camera."
+        )
+    idx = pick_frames(rec.frame_t_us, rec.frames, n_frames, skip_blurry)
+    pin = camera.undistorted()
+    names: dict[str, int] = {}
+    exposure_of: dict[int, int] = {}
+    for i in idx:
+        img = rec.frames[i]
+        if img.dtype != np.uint8:
+            img = (img / 257).astype(np.uint8)
+        if camera.distorted:
+            img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
+        name = f"{int(rec.frame_t_us[i])}.png"
+        cv2.imwrite(str(tmp / "images" / name), img)
+        names[name] = int(rec.frame_t_us[i])
+        exposure_of[int(rec.frame_t_us[i])] = int(rec.frame_exposure_us[i])
+    timings = {}
+    db = tmp / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"
+    reader.camera_params = f"{pin.fx},{pin.fy},{pin.cx},{pin.cy}"
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.use_gpu = False
+    t0 = time.monotonic()
+    pycolmap.extract_features(
+        db,
+        tmp / "images",
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+    timings["extraction_s"] = time.monotonic() - t0
+    t0 = time.monotonic()
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    if len(idx) <= 60:
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_sequential(db, matching_options=matching, device=pycolmap.Device.cpu)
+    timings["matching_s"] = time.monotonic() - t0
+    features = _feature_counts(db, names)
+    t0 = time.monotonic()
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.ba_refine_focal_length = False
+    opts.ba_refine_principal_point = False
+    opts.ba_refine_extra_params = False
+    opts.random_seed = 0
+    opts.num_threads = 2
+    (tmp / "sparse").mkdir()
+    models = pycolmap.incremental_mapping(db, tmp / "images", tmp / "sparse", opts)
+    timings["mapping_s"] = time.monotonic() - t0
+    if not models:
+        raise EvhdrError(
+            f"COLMAP registered no frames of {recording} (median "
+            f"{int(np.median(list(features.values()) or [0]))} SIFT features per "
+            "frame); try more texture, less blur, more light or more frames."
+        )
+    model = max(models.values(), key=lambda r: r.num_reg_images())
+    reg = {}
+    for img in model.images.values():
+        if img.has_pose:
+            w2c = np.eye(4)
+            w2c[:3] = img.cam_from_world().matrix()
+            reg[names[img.name]] = np.linalg.inv(w2c)
+    missing = sorted(set(names.values()) - set(reg))
+    if missing and not allow_drop:
+        raise EvhdrError(
+            f"COLMAP registered {len(reg)} of {len(names)} frames; not registered "
+            f"(timestamp_us): {missing[:10]}{' ...' if len(missing) > 10 else ''}"
+            f". Features of those: {[features.get(t, 0) for t in missing[:10]]}. "
+            "Try more texture, less blur or more frames, or allow dropping them."
+        )
+    ts = np.array(sorted(reg))
+    c2w = _at_exposure_start(ts, np.stack([reg[t] for t in ts]), exposure_of)
+    depth_range = _depth_range(model, reg, names)
+    model_dir = tmp / "sparse" / "model"
+    model_dir.mkdir()
+    model.write(model_dir)
+    err = float(model.compute_mean_reprojection_error())
+    write_transforms(
+        tmp / "transforms.json",
+        pin,
+        ts,
+        c2w,
+        extra={
+            "depth_range": depth_range,
+            "normalisation": {
+                "note": "none: poses are in COLMAP's units and frame",
+                "scale": 1.0,
+                "centre": [0.0, 0.0, 0.0],
+            },
+            "colmap": {
+                "registered": len(reg),
+                "requested": len(names),
+                "mean_reprojection_px": err,
+                "timings_s": timings,
+            },
+        },
+        file_paths=[f"images/{t}.png" for t in ts],
+    )
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    return PoseResult(out, len(names), [int(t) for t in ts], missing, timings, err, features)
+
+
+def _at_exposure_start(starts: np.ndarray, c2w: np.ndarray, exposure_of: dict) -> np.ndarray:
+    """A frame shows the scene integrated over its exposure, so COLMAP's pose is the one at
+    mid-exposure; the method renders at exposure start, so re-time the poses: interpolate
+    (Slerp) the mid-exposure trajectory at each exposure start (clamped at the ends)."""
+    from calibrate.poses import PoseSet
+
+    if len(starts) < 2:
+        return c2w
+    mids = starts + np.array([exposure_of[int(t)] // 2 for t in starts])
+    out = PoseSet(mids, c2w).at(np.clip(starts, mids[0], mids[-1]))
+    early = starts < mids[0]  # before the first mid-exposure: extrapolate the position
+    v = (c2w[1, :3, 3] - c2w[0, :3, 3]) / (mids[1] - mids[0])
+    out[early, :3, 3] = c2w[0, :3, 3] + (starts[early] - mids[0])[:, None] * v
+    return out
+
+
+def _feature_counts(db: Path, names: dict[str, int]) -> dict[int, int]:
+    import sqlite3
+
+    con = sqlite3.connect(db)
+    try:
+        rows = con.execute(
+            "SELECT images.name, keypoints.rows FROM images JOIN keypoints ON "
+            "images.image_id = keypoints.image_id"
+        ).fetchall()
+    finally:
+        con.close()
+    return {names[n]: int(r) for n, r in rows if n in names}
+
+
+def _depth_range(model, reg: dict, names: dict) -> list[float]:
+    """Ray distances covering the sparse points seen by the registered cameras (1st-99th
+    percentile, widened by 0.8 / 1.25)."""
+    pts = np.array([p.xyz for p in model.points3D.values()])
+    if len(pts) < 10:
+        raise EvhdrError("COLMAP triangulated fewer than 10 points; the poses are unreliable.")
+    dists = []
+    for c2w in reg.values():
+        d = pts - c2w[:3, 3]
+        fwd = d @ c2w[:3, 2]
+        dists.append(np.linalg.norm(d[fwd > 0], axis=1))
+    d = np.concatenate(dists)
+    return [float(0.8 * np.percentile(d, 1)), float(1.25 * np.percentile(d, 99))]
+
+
+def write_pose_report(result: PoseResult) -> str:
+    return json.dumps(
+        {
+            "registered": len(result.registered),
+            "requested": result.requested,
+            "missing": result.missing,
+            "timings_s": result.timings_s,
+            "mean_reprojection_px": result.mean_reprojection_px,
+        }
+    )

@@ -1,0 +1,79 @@
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from calibrate.align import align_poses
+from calibrate.poses import load_poses
+from capture.errors import EvhdrError
+from capture.sim.config import SimConfig
+from capture.sim.record import record_simulation
+from evhdr.cli import app
+
+
+@pytest.fixture(scope="module")
+def sim346(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("sim346")
+    record_simulation(SimConfig(duration_s=2.0, seed=0), folder / "rec.aedat4")
+    return folder
+
+
+def test_colmap_poses_match_ground_truth(sim346):
+    out = sim346 / "poses"
+    res = CliRunner().invoke(
+        app,
+        [
+            "calibrate",
+            "poses",
+            str(sim346 / "rec.aedat4"),
+            "--camera",
+            str(sim346 / "rec_gt" / "transforms.json"),
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    est, gt = load_poses(out / "transforms.json"), load_poses(sim346 / "rec_gt/transforms.json")
+    assert len(est.timestamps_us) == 35 and est.depth_range is not None
+    index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
+    a = align_poses(est.c2w, gt.c2w[[index[int(t)] for t in est.timestamps_us]])
+    rot, pos = a["rot_err_deg"], 100 * a["pos_err_frac"]
+    print(
+        f"COLMAP vs GT over 35 frames: rotation error max {rot.max():.2f} deg (median "
+        f"{np.median(rot):.2f}); position error max {pos.max():.2f}% of the "
+        f"{a['extent']:.2f} m extent (median {np.median(pos):.2f}%)"
+    )
+    assert rot.max() < 0.5
+    assert np.median(pos) < 1.0 and pos.max() < 2.0
+    assert (out / "sparse" / "model").is_dir()
+    meta = json.loads((out / "transforms.json").read_text())
+    assert meta["normalisation"]["scale"] == 1.0 and meta["colmap"]["registered"] == 35
+
+
+def test_align_recovers_a_known_similarity():
+    rng = np.random.default_rng(0)
+    gt = np.tile(np.eye(4), (6, 1, 1))
+    gt[:, :3, 3] = rng.normal(size=(6, 3))
+    from scipy.spatial.transform import Rotation
+
+    gt[:, :3, :3] = Rotation.random(6, random_state=1).as_matrix()
+    R = Rotation.from_euler("xyz", [10, -20, 30], degrees=True).as_matrix()
+    src = gt.copy()
+    src[:, :3, :3] = R.T @ gt[:, :3, :3]
+    src[:, :3, 3] = ((R.T @ (gt[:, :3, 3] - [1, 2, 3]).T).T) / 2.5
+    a = align_poses(src, gt)
+    assert a["scale"] == pytest.approx(2.5, rel=1e-6)
+    assert a["rot_err_deg"].max() < 1e-4 and a["pos_err"].max() < 1e-6
+
+
+def test_tum_trajectory_with_offset(tmp_path):
+    p = tmp_path / "traj.txt"
+    p.write_text("# t tx ty tz qx qy qz qw\n1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0.7071068 0.7071068\n")
+    poses = load_poses(p, time_offset_us=500)
+    assert poses.timestamps_us.tolist() == [1_000_500, 2_000_500]
+    mid = poses.at([1_500_500])[0]
+    assert np.allclose(mid[:3, 3], [0.5, 0, 0])
+    assert np.isclose(np.degrees(np.arccos(mid[0, 0])), 45, atol=1e-4)
+    with pytest.raises(EvhdrError, match="outside the poses' range"):
+        poses.at([3_000_000])
