@@ -62,6 +62,7 @@ def estimate_poses(
 ) -> PoseResult:
     import pycolmap
 
+    pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
     out = Path(out)
     tmp = out.with_name(out.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)

@@ -7,6 +7,7 @@ import typer
 from calibrate.cli import register as register_calibrate
 from capture.cli import register as register_capture
 from evhdr.commands import register as register_model
+from evhdr.run_cmd import register as register_run
 from reconstruct.cli import register as register_slice
 
 app = typer.Typer(
@@ -19,6 +20,7 @@ register_capture(app)
 register_calibrate(app)
 register_slice(app)
 register_model(app)
+register_run(app)
 
 if __name__ == "__main__":
     app()

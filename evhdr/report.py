@@ -1,0 +1,124 @@
+"""The static HTML report of a pipeline run (runs/<name>/report.html): no server, images
+referenced relative to the run folder."""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+
+def _manifest(run_dir: Path, stage: str) -> dict:
+    p = run_dir / stage / "manifest.json"
+    return json.loads(p.read_text()) if p.exists() else {}
+
+
+def _fmt(v) -> str:
+    return f"{v:.3f}" if isinstance(v, float) else html.escape(str(v))
+
+
+def _table(rows: list[tuple[str, object]]) -> str:
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in rows)
+    return f"<table>{body}</table>"
+
+
+def write_report(run_dir: Path, stage_dir: Path) -> Path:
+    run_dir = Path(run_dir)
+    parts = [f"<h1>evhdr run: {html.escape(run_dir.name)}</h1>"]
+    stages = ("record", "poses", "slice", "train", "export", "evaluate")
+    parts.append(
+        "<h2>Stages</h2>"
+        + _table([(s, f"{_manifest(run_dir, s).get('wall_s', 'n/a')} s") for s in stages])
+    )
+    ev = run_dir / "evaluate" / "metrics.json"
+    if ev.exists():
+        m = json.loads(ev.read_text())
+        if "mean" in m:
+            rows = [(f"{k} ({m['set']} views)", v) for k, v in m["mean"].items()]
+            rows += [("global scale fitted to GT", m["scale"])]
+            rows += [(f"pose alignment {k}", v) for k, v in m["alignment"].items()]
+            parts.append(
+                "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "
+                "hdr_psnr_raw without)</h2>" + _table(rows)
+            )
+    poses = _manifest(run_dir, "poses").get("info", {})
+    if poses:
+        parts.append("<h2>Pose registration</h2>" + _table(list(poses.items())))
+    rec = _manifest(run_dir, "record").get("info", {}).get("summary", {})
+    if rec:
+        parts.append("<h2>Recording</h2>" + _table(list(rec.items())))
+    ds = run_dir / "slice" / "dataset.h5"
+    if ds.exists():
+        with h5py.File(ds) as f:
+            counts = f["inter/counts"]
+            pairs = f["inter/pairs"][:]
+            sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
+            intra = f["intra/n_events"][:]
+        rows = "".join(
+            f"<tr><td>{a}&rarr;{b}</td><td>{s}</td></tr>"
+            for (a, b), s in zip(pairs, sums, strict=True)
+        )
+        parts.append(
+            "<h2>Events per window</h2><p>intra-exposure events per frame: "
+            f"median {int(np.median(intra))}, max {int(intra.max())}</p>"
+            f"<table><tr><th>pair</th><th>sum |count|</th></tr>{rows}</table>"
+        )
+    parts += _views(run_dir)
+    doc = (
+        "<!doctype html><html><head><meta charset='utf-8'><title>evhdr report</title>"
+        "<style>body{font-family:sans-serif;margin:2em}img{image-rendering:pixelated;"
+        "margin:2px}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;"
+        "text-align:left}</style></head><body>" + "\n".join(parts) + "</body></html>"
+    )
+    out = run_dir / "report.html"
+    tmp = run_dir / ".report.html.partial"
+    tmp.write_text(doc)
+    os.replace(tmp, out)
+    (stage_dir / "report.html.sha").write_text(str(hash(doc)))
+    return out
+
+
+def _views(run_dir: Path) -> list[str]:
+    parts = []
+    for v in ("test", "train", "path"):
+        folder = run_dir / "export" / v
+        if not folder.exists():
+            continue
+        previews = sorted((folder / "preview").glob("*.png"))[:12]
+        rel = [p.relative_to(run_dir).as_posix() for p in previews]
+        parts.append(
+            f"<h2>HDR views ({v}), mu-law tone-mapped</h2>"
+            + "".join(f"<img src='{r}' width='240' alt='{html.escape(Path(r).stem)}'>" for r in rel)
+        )
+        if previews:
+            stem = previews[0].stem
+            ldr = sorted(
+                (folder / "ldr").glob(f"{stem}_*us.png"),
+                key=lambda p: int(p.stem.rsplit("_", 1)[1][:-2]),
+            )
+            srcs = [p.relative_to(run_dir).as_posix() for p in ldr]
+            labels = [p.stem.rsplit("_", 1)[1] for p in ldr]
+            if srcs:
+                parts.append(
+                    f"<h3>LDR at several exposures ({html.escape(stem)})</h3>"
+                    f"<input type='range' min='0' max='{len(srcs) - 1}' value='0' id='exp_{v}' "
+                    f"oninput=\"document.getElementById('ldr_{v}').src={json.dumps(srcs)}"
+                    f"[this.value];document.getElementById('lab_{v}').textContent="
+                    f"{json.dumps(labels)}[this.value]\"> <span id='lab_{v}'>{labels[0]}</span>"
+                    f"<br><img id='ldr_{v}' src='{srcs[0]}' width='480' alt='LDR'>"
+                )
+        if (folder / "crf.png").exists():
+            parts.append(
+                "<h3>Learned CRF</h3><img src='"
+                f"{(folder / 'crf.png').relative_to(run_dir).as_posix()}' alt='CRF'>"
+            )
+        if (folder / "path.mp4").exists():
+            parts.append(
+                "<h3>Camera path</h3><video controls src='"
+                f"{(folder / 'path.mp4').relative_to(run_dir).as_posix()}'></video>"
+            )
+    return parts

@@ -1,0 +1,41 @@
+# The default pipeline: simulate a DAVIS346C recording of the built-in scene (over-exposed
+# preset), then run every stage on it exactly as on a real recording: replay through the
+# capture loop, COLMAP poses, slicing, training, export, evaluation against the simulator's
+# ground truth, report. Outputs: runs/default/. Relative paths resolve against this file.
+# Every key is documented where its settings class declares it (capture/sim/config.py,
+# reconstruct/config.py, evhdr/config.py, evhdr/pipeline_config.py).
+name: default
+source:
+  kind: sim            # sim | recording | davis
+  sim:
+    preset: over-exposed
+    scene: desk
+    duration_s: 2.0
+    width: 346
+    height: 260
+    seed: 0
+calibration:
+  camera: null         # null with a simulated source: the simulator's intrinsics
+poses:
+  kind: colmap         # colmap | file
+  frames: 35
+slice:
+  pair_steps: [1, 2]   # 2: pairs that skip the held-out frames
+train:
+  field: tensorf
+  minutes: 10
+  iters: 2500
+  holdout_every: 2     # every other frame is a novel (test) view, as in the paper (17 of 35)
+export:
+  views: [test, path]
+  exposures: [2.5ms, 10ms, 40ms]
+evaluate:
+  gt: auto
+  views: test
+
+profiles:
+  quick:               # evhdr run pipeline.yaml --profile quick: a few minutes
+    name: quick
+    source:
+      sim: {width: 173, height: 130}
+    train: {minutes: 2.5, iters: 600}
