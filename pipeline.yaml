@@ -23,8 +23,8 @@ slice:
   pair_steps: [1, 2]   # 2: pairs that skip the held-out frames
 train:
   field: tensorf
-  minutes: 10
-  iters: 2500
+  minutes: 8
+  iters: 2000
   holdout_every: 2     # every other frame is a novel (test) view, as in the paper (17 of 35)
 export:
   views: [test, path]

@@ -39,3 +39,25 @@ def poses_cmd(
     )
     if r.missing:
         typer.echo(f"warning: not registered (timestamp_us): {r.missing}")
+
+
+@calibrate_app.command("intrinsics")
+@user_errors
+def intrinsics_cmd(
+    recording: Path = typer.Argument(..., help="a recording of the calibration board"),
+    board: str = typer.Option(
+        "charuco:7x5:40mm:30mm:DICT_5X5_100",
+        "--board",
+        help="charuco:COLSxROWS:SQUARE:MARKER:DICT or chessboard:...",
+    ),
+    out: Path = typer.Option(Path("camera.json"), "--out", help="camera.json to write"),
+) -> None:
+    """Intrinsics and distortion from a board recording (OpenCV); writes camera.json."""
+    from calibrate.intrinsics import calibrate_intrinsics
+
+    d = calibrate_intrinsics(recording, board, out)
+    K = d["K"]
+    typer.echo(
+        f"fx {K[0][0]:.2f} fy {K[1][1]:.2f} cx {K[0][2]:.2f} cy {K[1][2]:.2f} px, "
+        f"rms {d['rms_px']:.3f} px from {d['views_used']} views; wrote {out}"
+    )

@@ -22,6 +22,7 @@ class Device(str, Enum):
 def register(app: typer.Typer) -> None:
     app.command("capture")(capture_cmd)
     app.command("info")(info_cmd)
+    app.command("devices")(devices_cmd)
 
 
 @user_errors
@@ -32,12 +33,16 @@ def capture_cmd(
     duration: str | None = typer.Option(None, help="e.g. 2s, 500ms (sim default 2s)"),
     start: str | None = typer.Option(None, help="replay: start, counted from the first timestamp"),
     preset: str = typer.Option("over-exposed", help="sim: over-exposed, blur, under-exposed"),
-    scene: str = typer.Option("desk", help="sim: built-in scene"),
+    scene: str = typer.Option("desk", help="sim: desk, studio or calibration-board"),
+    board: str = typer.Option("charuco:7x5:40mm:30mm:DICT_5X5_100", help="sim: board spec"),
     resolution: str = typer.Option("346x260", help="sim: WIDTHxHEIGHT"),
     seed: int = typer.Option(0, help="sim: random seed"),
     crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5 or smooth"),
     exposure: str | None = typer.Option(None, help="sim: exposure, e.g. 10ms (preset's if unset)"),
     gt: Path | None = typer.Option(None, help="sim: ground-truth folder (<output stem>_gt)"),
+    serial: str | None = typer.Option(None, help="davis: the camera's serial number"),
+    frame_interval: str = typer.Option("1/30s", help="davis: time between frames"),
+    realtime: bool = typer.Option(False, help="replay: at the recording's own pace"),
 ) -> None:
     """Record a DAVIS346C, replay a recording, or simulate one with ground truth."""
     from capture.units import parse_duration_us, parse_resolution
@@ -72,11 +77,15 @@ def capture_cmd(
 
         if input is None:
             raise EvhdrError("--device replay needs --input RECORDING.aedat4.")
-        replay_to_file(input, output, start, duration)
+        replay_to_file(input, output, start, duration, realtime=realtime)
         return
-    from capture.davis import capture_davis
+    from capture.davis import CaptureSettings, capture_davis
 
-    capture_davis(output, duration)
+    settings = CaptureSettings(
+        exposure_us=parse_duration_us(exposure or "10ms", "exposure"),
+        frame_interval_us=parse_duration_us(frame_interval, "frame interval"),
+    )
+    capture_davis(output, duration or "6s", serial, settings)
 
 
 @user_errors
@@ -90,6 +99,23 @@ def info_cmd(
 
     s = summarize(read_aedat4(recording))
     typer.echo(json.dumps(s, indent=1) if as_json else format_summary(s))
+
+
+@user_errors
+def devices_cmd() -> None:
+    """List connected iniVation cameras (and why one cannot be opened)."""
+    from capture.davis import list_devices
+
+    devs = list_devices()
+    cams = [d for d in devs if d["name"] not in ("pyusb", "dv-processing discovery")]
+    if not cams:
+        typer.echo(
+            "no iniVation camera found; plug in the DAVIS (USB 3 port)."
+            + "".join(f"\n  ({d['name']}: {d['status']})" for d in devs)
+        )
+        return
+    for d in devs:
+        typer.echo(f"{d['name']:24s} serial {d['serial'] or '?':12s} {d['status']}")
 
 
 def _first_error(exc: ValidationError) -> str:

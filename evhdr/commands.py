@@ -12,6 +12,7 @@ from capture.errors import EvhdrError, user_errors
 def register(app: typer.Typer) -> None:
     app.command("train")(train_cmd)
     app.command("render")(render_cmd)
+    app.command("eval")(eval_cmd)
 
 
 @user_errors
@@ -53,3 +54,24 @@ def render_cmd(
     exps = [parse_duration_us(e, "exposure") * 1e-6 for e in exposure]
     s = render_views(load_run(run), out, views, exps, scale)
     typer.echo(f"rendered {s['views']} views at {s['size']} into {s['folder']}")
+
+
+@user_errors
+def eval_cmd(
+    run: Path = typer.Argument(..., help="run folder from `evhdr train`"),
+    gt: Path = typer.Option(..., "--gt", help="ground-truth folder (docs/ground-truth.md)"),
+    views: str = typer.Option("test", "--views", help="test, train or all"),
+    json_out: Path | None = typer.Option(None, "--json", help="write the results as JSON"),
+) -> None:
+    """Evaluate a run against ground truth: HDR PSNR/SSIM/LPIPS raw and scale-fitted."""
+    import json
+
+    from evhdr.evaluate import evaluate, to_markdown
+    from evhdr.export import load_run
+
+    if views not in ("test", "train", "all"):
+        raise EvhdrError(f"--views {views!r}: choose test, train or all.")
+    res = evaluate(load_run(run), gt, views)
+    if json_out:
+        json_out.write_text(json.dumps(res, indent=1))
+    typer.echo(to_markdown(res))

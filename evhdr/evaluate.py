@@ -79,6 +79,9 @@ def evaluate(run: Run, gt_dir: str | Path, views: str = "test", scale: float = 1
         mean[key] = float(np.mean(vals)) if vals else "n/a"
     lp = [v["hdr_lpips"] for v in per_view if isinstance(v["hdr_lpips"], float)]
     mean["hdr_lpips"] = float(np.mean(lp)) if lp else "n/a"
+    crf = crf_error(run, gt_dir / "crf.csv", global_scale)
+    if crf is not None:
+        mean["crf_rms"] = crf
     return {
         "views": per_view,
         "mean": mean,
@@ -92,3 +95,50 @@ def evaluate(run: Run, gt_dir: str | Path, views: str = "test", scale: float = 1
         },
         "set": views,
     }
+
+
+def crf_error(run: Run, table: Path, scale: float) -> float | None:
+    """RMS (LDR units) of the learned CRF against a ``ln_exposure,r,g,b`` table over the range
+    the table does not clip (0.02-0.98). The exposure-scale ambiguity is removed with the same
+    global scale s as the HDR figures: the run's G sees ln(R_run dt) = ln(R_gt dt) - ln s."""
+    if not table.exists():
+        return None
+    t = np.loadtxt(table, delimiter=",", skiprows=1)
+    x = torch.tensor(t[:, 0] - np.log(scale), dtype=torch.float32).to(run.model.aabb.device)
+    pred = run.model.crf.curve(x).cpu().numpy()
+    keep = (t[:, 1:] > 0.02) & (t[:, 1:] < 0.98)
+    return float(np.sqrt(np.mean((pred - t[:, 1:])[keep] ** 2)))
+
+
+def to_markdown(res: dict) -> str:
+    keys = ["hdr_psnr", "hdr_psnr_raw", "hdr_ssim", "hdr_ssim_raw", "hdr_lpips"]
+    lines = ["| view | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for v in res["views"]:
+        lines.append(
+            f"| {v['timestamp_us']} | "
+            + " | ".join(
+                f"{v[k]:.3f}" if isinstance(v.get(k), float) else str(v.get(k, "n/a")) for k in keys
+            )
+            + " |"
+        )
+    m = res["mean"]
+    lines.append(
+        "| **mean** | "
+        + " | ".join(
+            f"{m[k]:.3f}" if isinstance(m.get(k), float) else str(m.get(k, "n/a")) for k in keys
+        )
+        + " |"
+    )
+    a = res["alignment"]
+    lines.append("")
+    lines.append(
+        f"Alignment (Sim3 on {a['frames']} camera centres): scale {a['scale']:.4g}, "
+        f"max rotation error {a['rot_err_deg_max']:.3f} deg, max position error "
+        f"{a['pos_err_max']:.4g} ({100 * a['pos_err_frac_max']:.2f}% of the extent)."
+    )
+    if "crf_rms" in m:
+        lines.append(f"CRF RMS error against the table: {m['crf_rms']:.4f} (LDR units).")
+    lines.append(
+        "hdr_psnr: after one global scale fitted to the ground truth; hdr_psnr_raw: without."
+    )
+    return "\n".join(lines)

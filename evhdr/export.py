@@ -43,7 +43,7 @@ def load_run(folder: str | Path, dataset: str | Path | None = None) -> Run:
     cfg = TrainConfig(**state["config"])
     data = load_dataset(dataset or state["dataset"])
     model = build_model(cfg, data)
-    res = grid_resolution(cfg, state["step"])
+    res = grid_resolution(cfg, max(state["step"] - 1, 0))  # as of the last step taken
     if cfg.field == "tensorf" and res != model.field.res:
         model.field.upsample(res)
     model.load_state_dict(state["model"])
@@ -126,6 +126,7 @@ def render_views(
     exposures_s=(),
     scale: float = 1.0,
     video: bool = True,
+    n_path: int = 60,
 ) -> dict:
     """Render and write views; returns a summary. Exposures in seconds; none = each view's
     recorded exposure (path views: the median)."""
@@ -135,7 +136,7 @@ def render_views(
     data = run.data
     K = scale_intrinsics(data.K, scale)
     w, h = int(round(data.width * scale)), int(round(data.height * scale))
-    names, poses = view_poses(run, views)
+    names, poses = view_poses(run, views, n_path)
     median_exp = float(data.exposure_s.median())
     frames = []
     written = []

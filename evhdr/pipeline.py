@@ -220,7 +220,7 @@ class Pipeline:
             if v == "test" and self.cfg.train.holdout_every <= 1:
                 continue
             scale = self.cfg.export.path_scale if v == "path" else self.cfg.export.scale
-            out[v] = render_views(run, tmp / v, v, exps, scale)
+            out[v] = render_views(run, tmp / v, v, exps, scale, n_path=self.cfg.export.path_frames)
         return out
 
     def evaluate(self, tmp: Path, record_dir: Path, slice_dir: Path, train_dir: Path) -> dict:

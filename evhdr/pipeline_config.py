@@ -54,6 +54,7 @@ class ExportConfig(Strict):
     exposures: list[str] = Field(["2.5ms", "10ms", "40ms"], description="LDR exposures")
     scale: float = Field(1.0, gt=0, le=4, description="render size / recorded size")
     path_scale: float = Field(0.5, gt=0, le=4, description="render size of the path video")
+    path_frames: int = Field(40, ge=2, description="frames of the path video")
 
 
 class EvaluateConfig(Strict):

@@ -163,7 +163,7 @@ class Trainer:
 
     def load(self, path: Path) -> None:
         state = torch.load(path, map_location=self.device, weights_only=False)
-        res = grid_resolution(self.cfg, state["step"])
+        res = grid_resolution(self.cfg, max(state["step"] - 1, 0))  # as of the last step taken
         if self.cfg.field == "tensorf" and res != self.model.field.res:
             self.model.field.upsample(res)
             self.opt = make_optimizer(self.cfg, self.model)

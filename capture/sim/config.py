@@ -49,6 +49,10 @@ class SimConfig(BaseModel):
     noise_rate_hz: float = Field(0.1, ge=0, description="background activity per pixel, Hz")
     start_us: int = Field(1_700_000_000_000_000, ge=0, description="first timestamp, us")
     seed: int = Field(0, description="random seed; the output is deterministic for a seed")
+    board: str = Field(
+        "charuco:7x5:40mm:30mm:DICT_5X5_100",
+        description="calibration-board scene: the board (the default of calibrate intrinsics)",
+    )
 
     def resolved(self) -> dict:
         """Preset defaults filled in: exposure_us, gain, speed, render_hz."""

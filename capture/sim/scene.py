@@ -19,6 +19,7 @@ class Material:
     scale: float = 1.0  # texture tiles per metre
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)  # RGB albedo multiplier
     emission: float = 0.0  # > 0: an emitter of radiance emission * (0.4 + texture)
+    scale_v: float | None = None  # tiles per metre along the second axis (None = scale)
 
 
 @dataclass
@@ -114,6 +115,7 @@ class Scene:
     aabb: tuple[tuple[float, float, float], tuple[float, float, float]] = field(
         default=((-2.0, -1.0, 0.0), (2.0, 3.0, 2.5))
     )
+    trajectory: object = None  # optional (duration_s, seed) -> trajectory with .pose(t_s)
 
     def render(self, o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rays from one origin ``o`` [3] along unit directions ``d`` [N, 3] (world frame) ->
@@ -134,7 +136,8 @@ class Scene:
         return out, best
 
     def _shade(self, m: Material, p: np.ndarray, normal: np.ndarray, uv: np.ndarray):
-        tex = sample(self.textures[m.texture], uv[:, 0] * m.scale + 0.5, uv[:, 1] * m.scale + 0.5)
+        sv = m.scale if m.scale_v is None else m.scale_v
+        tex = sample(self.textures[m.texture], uv[:, 0] * m.scale + 0.5, uv[:, 1] * sv + 0.5)
         tint = np.asarray(m.tint, np.float32)
         if m.emission > 0:
             return (m.emission * (0.4 + tex) * tint).astype(np.float32)
@@ -191,7 +194,7 @@ def build_scene(name: str = "desk", seed: int = 0) -> Scene:
         ]
         lights = [((-0.8, 2.6, 2.0), 1.4), ((1.0, 2.5, 1.6), 0.8)]
         return Scene(name, prims, lights, textures, look_at=(0.0, 2.0, 0.8))
-    raise ValueError(f"unknown scene {name!r}; built-in scenes: desk, studio")
+    raise ValueError(f"unknown scene {name!r}; built-in scenes: desk, studio, calibration-board")
 
 
 SCENES = ("desk", "studio")

@@ -64,14 +64,17 @@ def simulate(cfg: SimConfig) -> Simulation:
     rng = np.random.default_rng(cfg.seed)
     scene = _scene(cfg)
     cam = make_camera(cfg)
-    traj = HandheldTrajectory(
-        np.asarray(scene.camera_centre),
-        np.asarray(scene.look_at),
-        cfg.duration_s,
-        speed=p["speed"],
-        shake_rad=p["shake_rad"],
-        seed=cfg.seed,
-    )
+    if scene.trajectory is not None:
+        traj = scene.trajectory(cfg.duration_s, cfg.seed)
+    else:
+        traj = HandheldTrajectory(
+            np.asarray(scene.camera_centre),
+            np.asarray(scene.look_at),
+            cfg.duration_s,
+            speed=p["speed"],
+            shake_rad=p["shake_rad"],
+            seed=cfg.seed,
+        )
     render = Renderer(scene, cam, traj)
     chan = channel_map(cam.width, cam.height, "RGGB")
     rows, cols = np.indices(chan.shape)
@@ -131,7 +134,7 @@ def _scene(cfg: SimConfig) -> Scene:
     if cfg.scene == "calibration-board":
         from capture.sim.board import build_board_scene
 
-        return build_board_scene(cfg.seed)
+        return build_board_scene(cfg.seed, cfg.board)
     return build_scene(cfg.scene, cfg.seed)
 
 

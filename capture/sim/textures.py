@@ -33,18 +33,19 @@ def _upsample_wrap(grid: np.ndarray, size: int) -> np.ndarray:
 
 
 def sample(tex: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Bilinear, wrapping lookup; u, v in texture periods (1.0 = one tile). Returns [N, 3]."""
-    size = tex.shape[0]
-    x = u * size - 0.5
-    y = v * size - 0.5
+    """Bilinear, wrapping lookup; u (across), v (down) in texture periods (1.0 = one tile).
+    Returns [N, 3]."""
+    h, w = tex.shape[:2]
+    x = u * w - 0.5
+    y = v * h - 0.5
     x0 = np.floor(x)
     y0 = np.floor(y)
     fx = (x - x0).astype(np.float32)[:, None]
     fy = (y - y0).astype(np.float32)[:, None]
-    x0 = x0.astype(np.int64) % size
-    y0 = y0.astype(np.int64) % size
-    x1 = (x0 + 1) % size
-    y1 = (y0 + 1) % size
+    x0 = x0.astype(np.int64) % w
+    y0 = y0.astype(np.int64) % h
+    x1 = (x0 + 1) % w
+    y1 = (y0 + 1) % h
     top = tex[y0, x0] * (1 - fx) + tex[y0, x1] * fx
     bot = tex[y1, x0] * (1 - fx) + tex[y1, x1] * fx
     return top * (1 - fy) + bot * fy

@@ -106,12 +106,18 @@ def test_existing_run_is_not_overwritten(full_run, tiny_dataset):
         train(tiny_dataset["path"], out, tiny_config(), progress=False)
 
 
-def test_exploding_loss_stops_with_message_and_keeps_checkpoint(tiny_dataset, tmp_path):
-    cfg = tiny_config(
-        iters=60, lr=1e4, lr_final=1e4, grid_lr=1e4, checkpoint_every=2, upsample_at=[]
-    )
-    with pytest.raises(EvhdrError, match="training stopped") as err:
-        train(tiny_dataset["path"], tmp_path / "boom", cfg, progress=False)
+def test_nan_loss_stops_with_message_and_keeps_checkpoint(tiny_dataset, tmp_path):
+    import shutil
+
+    import h5py
+
+    bad = tmp_path / "nan.h5"
+    shutil.copy(tiny_dataset["path"], bad)
+    with h5py.File(bad, "r+") as f:  # a corrupted blur map: every loss term turns NaN
+        f["intra/eexp"][...] = np.nan
+    cfg = tiny_config(iters=20, checkpoint_every=2, upsample_at=[])
+    with pytest.raises(EvhdrError, match="training stopped: loss became nan") as err:
+        train(bad, tmp_path / "boom", cfg, progress=False)
     assert "last good checkpoint" in str(err.value)
     state = torch.load(tmp_path / "boom" / "checkpoint.pt", weights_only=False)
     assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())

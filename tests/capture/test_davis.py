@@ -1,0 +1,227 @@
+"""Live capture through a fake camera standing in for dv_processing.io.camera.DAVIS (the one
+boundary replaced), and replay through the same loop."""
+
+import json
+from datetime import timedelta
+
+import dv_processing as dv
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from capture.aedat4 import read_aedat4
+from capture.davis import CaptureSettings, _open_error, capture_davis, open_davis
+from capture.errors import EvhdrError
+from capture.live import StopFlag
+from evhdr.cli import app
+
+
+class FakeDavis:
+    """Serves a simulated recording in 10 ms packets, as dv-processing objects."""
+
+    def __init__(self, rec, unplug_after=None, on_read=None):
+        self.rec, self.t = rec, rec.time_range_us()[0]
+        self.calls = {}
+        self.reads = 0
+        self.unplug_after, self.on_read = unplug_after, on_read
+        self.exposure, self.interval, self.auto = timedelta(0), timedelta(0), True
+        self._served, self._frames = False, []
+
+    def __getattr__(self, name):  # set* calls not modelled are recorded
+        if name.startswith("set"):
+            return lambda *a: self.calls.__setitem__(name, a)
+        raise AttributeError(name)
+
+    def setAutoExposure(self, v):
+        self.auto = v
+
+    def setExposureDuration(self, d):
+        self.exposure = d
+
+    def setFrameInterval(self, d):
+        self.interval = d
+
+    def getAutoExposure(self):
+        return self.auto
+
+    def getExposureDuration(self):
+        return self.exposure
+
+    def getFrameInterval(self):
+        return self.interval
+
+    def getCameraName(self):
+        return "DAVIS346C_FAKE01"
+
+    def getSerialNumber(self):
+        return "FAKE01"
+
+    def getFirmwareVersion(self):
+        return 18
+
+    def getConnectionSpeed(self):
+        return "SUPER"
+
+    def getEventResolution(self):
+        return (self.rec.width, self.rec.height)
+
+    def getPixelArrangementEvents(self):
+        return "RGBG"
+
+    def isRunning(self):
+        return self.unplug_after is None or self.reads < self.unplug_after
+
+    def getNextEventBatch(self):
+        """One 10 ms packet per poll; the next call of the same poll says 'nothing more'."""
+        if self._served:
+            self._served = False
+            return None
+        a, b = self.t, self.t + 10_000
+        self.reads += 1
+        if self.on_read:
+            self.on_read(self)
+        ev = self.rec.events[(self.rec.events["t"] >= a) & (self.rec.events["t"] < b)]
+        self._frames = [k for k in range(self.rec.n_frames) if a <= self.rec.frame_t_us[k] < b]
+        self.t = b
+        if len(ev) == 0:
+            return None
+        self._served = True
+        store = dv.EventStore()
+        for t, x, y, p in zip(
+            ev["t"].tolist(),
+            ev["x"].tolist(),
+            ev["y"].tolist(),
+            (ev["p"] > 0).tolist(),
+            strict=True,
+        ):
+            store.push_back(t, x, y, p)
+        return store
+
+    def getNextFrame(self):
+        if not getattr(self, "_frames", []):
+            return None
+        k = self._frames.pop(0)
+        r = self.rec
+        return dv.Frame(
+            int(r.frame_t_us[k]),
+            int(r.frame_exposure_us[k]),
+            0,
+            0,
+            r.frames[k],
+            dv.FrameSource.SENSOR,
+        )
+
+    def getNextImuBatch(self):
+        return None
+
+    def getNextTriggerBatch(self):
+        return None
+
+
+def test_fake_camera_capture_applies_settings_and_writes_sidecar(small_sim, tmp_path):
+    rec = small_sim["sim"].recording
+    cam = FakeDavis(rec)
+    out = tmp_path / "live.aedat4"
+    settings = CaptureSettings(exposure_us=8000, frame_interval_us=40_000, color_mode="DEFAULT")
+    res = capture_davis(out, "500ms", settings=settings, open_camera=lambda s: cam, status=False)
+    assert res.reason == "duration reached"
+    assert cam.auto is False and cam.exposure == timedelta(microseconds=8000)
+    assert cam.interval == timedelta(microseconds=40_000) and "setColorMode" in cam.calls
+    back = read_aedat4(out)
+    t0 = rec.time_range_us()[0]
+    expected = rec.events[rec.events["t"] < rec.events["t"][0] + 500_000]
+    assert len(back.events) == len(expected) and np.array_equal(back.events, expected)
+    assert back.n_frames == int(np.sum(rec.frame_t_us < t0 + 500_000))
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["settings_reported"]["exposure_us"] == 8000 and side["serial"] == "FAKE01"
+    assert side["counts"]["events"] == len(expected) and side["stop_reason"] == res.reason
+
+
+def test_unplug_mid_recording_leaves_a_readable_file(small_sim, tmp_path):
+    rec = small_sim["sim"].recording
+    out = tmp_path / "unplugged.aedat4"
+    res = capture_davis(
+        out, "10s", open_camera=lambda s: FakeDavis(rec, unplug_after=30), status=False
+    )
+    assert res.reason == "camera disconnected"
+    back = read_aedat4(out)
+    assert len(back.events) == res.counts["events"] > 0
+    assert back.events["t"][-1] < rec.time_range_us()[0] + 30 * 10_000
+
+
+def test_ctrl_c_stops_and_closes_the_file(small_sim, tmp_path, monkeypatch):
+    rec = small_sim["sim"].recording
+    flags = []
+    original_enter = StopFlag.__enter__
+
+    def remember(self):
+        flags.append(self)
+        return original_enter(self)
+
+    monkeypatch.setattr(StopFlag, "__enter__", remember)
+
+    def press_ctrl_c(cam):
+        if cam.reads == 20:
+            flags[0]._handler(2, None)  # what SIGINT does
+
+    out = tmp_path / "stopped.aedat4"
+    res = capture_davis(
+        out, "10s", open_camera=lambda s: FakeDavis(rec, on_read=press_ctrl_c), status=False
+    )
+    assert res.reason.startswith("interrupted (SIGINT)")
+    assert len(read_aedat4(out).events) == res.counts["events"] > 0
+
+
+@pytest.mark.parametrize(
+    "text,serial,expected",
+    [
+        ("LIBUSB_ERROR_ACCESS: Access denied", None, "udev rule"),
+        ("device busy (LIBUSB_ERROR_BUSY)", None, "busy"),
+        ("Failed to open device", "0042", "no DAVIS camera with serial 0042"),
+    ],
+)
+def test_device_errors_are_one_sentence(text, serial, expected):
+    assert expected in _open_error(text, serial)
+
+
+def test_no_camera_attached_is_a_clear_error():
+    # dv-processing raises IndexError when nothing is attached (no camera on this machine)
+    with pytest.raises(EvhdrError, match="no DAVIS camera found"):
+        open_davis()
+    res = CliRunner().invoke(app, ["devices"])
+    assert res.exit_code == 0 and "Traceback" not in res.output
+
+
+def test_replay_window_round_trip(small_sim, tmp_path):
+    rec = small_sim["sim"].recording
+    out = tmp_path / "w.aedat4"
+    res = CliRunner().invoke(
+        app,
+        [
+            "capture",
+            "--device",
+            "replay",
+            "--input",
+            str(small_sim["path"]),
+            "--output",
+            str(out),
+            "--start",
+            "200ms",
+            "--duration",
+            "400ms",
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    t0 = rec.time_range_us()[0]
+    want = rec.window(t0 + 200_000, t0 + 600_000)
+    back = read_aedat4(out)
+    assert np.array_equal(back.events, want.events)
+    assert np.array_equal(back.frame_t_us, want.frame_t_us)
+    assert np.array_equal(back.frames, want.frames)
+    full = tmp_path / "full.aedat4"
+    CliRunner().invoke(
+        app,
+        ["capture", "--device", "replay", "--input", str(small_sim["path"]), "--output", str(full)],
+    )
+    b = read_aedat4(full)
+    assert np.array_equal(b.events, rec.events) and np.array_equal(b.frames, rec.frames)

@@ -1,0 +1,110 @@
+"""End-to-end: `evhdr run` on a tiny configuration through every stage."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from capture.exr import read_exr
+from evhdr.cli import app
+from evhdr.pipeline import Pipeline
+from evhdr.pipeline_config import load_pipeline
+
+TINY = {
+    "name": "tiny",
+    "source": {"kind": "sim", "sim": {"width": 96, "height": 72, "duration_s": 1.0}},
+    "poses": {"kind": "colmap", "frames": 13},
+    "slice": {"pair_steps": [1, 2]},
+    "train": {
+        "iters": 40,
+        "grid_res": 32,
+        "grid_res_start": 24,
+        "upsample_at": [20],
+        "n_samples": 32,
+        "batch_pixels": 128,
+        "occupancy_from": 25,
+        "occupancy_every": 10,
+        "holdout_every": 2,
+        "event_warmup": [5, 10],
+    },
+    "export": {"views": ["test", "path"], "path_scale": 0.5},
+    "profiles": {"tinier": {"train": {"iters": 20}}},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_pipeline(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("pipe")
+    path = folder / "pipeline.yaml"
+    path.write_text(yaml.safe_dump({**TINY, "runs_dir": "runs"}))
+    res = CliRunner().invoke(app, ["run", str(path), "--quiet"])
+    assert res.exit_code == 0, res.output
+    return folder, path, res.output
+
+
+def test_every_stage_writes_its_outputs(tiny_pipeline):
+    folder, _, output = tiny_pipeline
+    run = folder / "runs" / "tiny"  # relative runs_dir resolved against the YAML's folder
+    for stage in ("record", "poses", "slice", "train", "export", "evaluate", "report"):
+        m = json.loads((run / stage / "manifest.json").read_text())
+        assert m["stage"] == stage and len(m["key"]) == 64 and "versions" in m
+    assert (run / "record" / "recording.aedat4").exists()
+    assert (run / "record" / "gt" / "transforms.json").exists()
+    assert (run / "poses" / "transforms.json").exists()
+    assert (run / "slice" / "dataset.h5").exists()
+    assert (run / "train" / "checkpoint.pt").exists()
+    exrs = sorted((run / "export" / "test" / "hdr").glob("*.exr"))
+    assert len(exrs) >= 5 and read_exr(exrs[0]).shape == (72, 96, 3)
+    assert len(list((run / "export" / "test" / "ldr").glob("*.png"))) == 3 * len(exrs)
+    assert (run / "export" / "path" / "path.mp4").exists()
+    metrics = json.loads((run / "evaluate" / "metrics.json").read_text())
+    assert np.isfinite(metrics["mean"]["hdr_psnr"]) and metrics["set"] == "test"
+    assert metrics["alignment"]["rot_err_deg_max"] < 5
+    html = (run / "report.html").read_text()
+    assert "HDR views (test)" in html and "Learned CRF" in html and "type='range'" in html
+    assert "HDR PSNR (test views)" in output
+    assert not list(run.glob(".*.partial"))
+
+
+def test_second_run_skips_every_stage(tiny_pipeline):
+    _, path, _ = tiny_pipeline
+    res = CliRunner().invoke(app, ["run", str(path), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("up to date, skipped") == 7
+
+
+def test_a_stage_killed_midway_is_not_taken_as_finished(tiny_pipeline, monkeypatch):
+    folder, path, _ = tiny_pipeline
+    cfg = load_pipeline(path, "tinier")  # changed train settings: train and later rerun
+    p = Pipeline(cfg, progress=False)
+    original = Pipeline.export
+
+    def dies_midway(self, tmp, *a):
+        (tmp / "half-written.exr").write_bytes(b"\0" * 10)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Pipeline, "export", dies_midway)
+    with pytest.raises(KeyboardInterrupt):
+        p.run()
+    run = folder / "runs" / "tiny"
+    assert (run / ".export.partial" / "half-written.exr").exists()
+    old = json.loads((run / "export" / "manifest.json").read_text())["key"]
+    monkeypatch.setattr(Pipeline, "export", original)
+    res = Pipeline(cfg, progress=False).run()
+    assert not res["export"].skipped and res["train"].skipped
+    assert json.loads((run / "export" / "manifest.json").read_text())["key"] != old
+    assert not (run / ".export.partial").exists()
+
+
+def test_wrong_key_names_the_field(tmp_path):
+    bad = tmp_path / "p.yaml"
+    bad.write_text(yaml.safe_dump({"train": {"itres": 5}}))
+    res = CliRunner().invoke(app, ["run", str(bad)])
+    assert res.exit_code == 1 and "train.itres" in res.output
+    bad.write_text(yaml.safe_dump({"source": {"sim": {"width": "wide"}}}))
+    res = CliRunner().invoke(app, ["run", str(bad)])
+    assert res.exit_code == 1 and "source.sim.width" in res.output
+    res = CliRunner().invoke(app, ["run", str(bad), "--profile", "nope"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
