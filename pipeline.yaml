@@ -14,6 +14,10 @@ source:
     width: 346
     height: 260
     seed: 0
+  # with kind: davis, the camera settings (capture/davis.py, CaptureSettings):
+  # capture: {exposure_us: 10000, frame_interval_us: 33333, color_mode: DEFAULT, imu: true,
+  #           ba_filter_us: null, biases: {}}
+  # serial: null
 calibration:
   camera: null         # null with a simulated source: the simulator's intrinsics
 poses:

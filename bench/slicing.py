@@ -14,6 +14,7 @@ import tracemalloc
 
 import numpy as np
 
+from capture.aedat4 import to_event_store
 from capture.recording import EVENT_DTYPE
 from reconstruct.slicing import consecutive_counts, exposure_blur
 
@@ -44,13 +45,7 @@ def python_loop(ev: np.ndarray, bounds: np.ndarray) -> np.ndarray:
 
 
 def dv_slice(ev: np.ndarray, bounds: np.ndarray) -> float:
-    import dv_processing as dv
-
-    store = dv.EventStore()
-    for t, x, y, p in zip(
-        ev["t"].tolist(), ev["x"].tolist(), ev["y"].tolist(), (ev["p"] > 0).tolist(), strict=True
-    ):
-        store.push_back(t, x, y, p)
+    store = to_event_store(ev)
     t0 = time.perf_counter()
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         s = store.sliceTime(int(a), int(b))

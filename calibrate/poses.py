@@ -91,13 +91,24 @@ def _from_tum(path: Path, offset_us: int) -> PoseSet:
 
 
 def write_transforms(
-    path: str | Path, cam: Camera, timestamps_us, c2w_opencv, extra=None, file_paths=None
+    path: str | Path,
+    cam: Camera,
+    timestamps_us,
+    c2w_opencv,
+    extra=None,
+    file_paths=None,
+    frame_extra=None,
 ) -> None:
-    """Write a nerfstudio transforms.json (OpenGL axes) with timestamp_us per frame."""
+    """Write a nerfstudio transforms.json (OpenGL axes) with timestamp_us per frame;
+    ``frame_extra`` adds keys to each frame (e.g. exposure_us)."""
     frames = []
     for k, (t, m) in enumerate(zip(timestamps_us, c2w_opencv, strict=True)):
-        f = {"timestamp_us": int(t), "transform_matrix": (np.asarray(m) @ _FLIP).tolist()}
-        f["file_path"] = file_paths[k] if file_paths else f"frames/{int(t)}.png"
+        f = {
+            "file_path": file_paths[k] if file_paths else f"frames/{int(t)}.png",
+            "transform_matrix": (np.asarray(m) @ _FLIP).tolist(),
+            "timestamp_us": int(t),
+            **(frame_extra[k] if frame_extra else {}),
+        }
         frames.append(f)
     d = {
         "camera_model": "OPENCV",

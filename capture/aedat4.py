@@ -254,6 +254,20 @@ def write_aedat4(rec: Recording, path: str | Path) -> Path:
     return path
 
 
+def to_event_store(ev: np.ndarray):
+    """EVENT_DTYPE array -> dv_processing.EventStore (about 1 us per event: dv-processing 2.0
+    has no bulk constructor from numpy)."""
+    import dv_processing as dv
+
+    store = dv.EventStore()
+    push = store.push_back
+    for t, x, y, p in zip(
+        ev["t"].tolist(), ev["x"].tolist(), ev["y"].tolist(), (ev["p"] > 0).tolist(), strict=True
+    ):
+        push(t, x, y, p)
+    return store
+
+
 class Aedat4Writer:
     """Incremental writer over ``dv.io.MonoCameraWriter``; used by capture, replay and the
     simulator. Events, frames, IMU and triggers may be written in any interleaving; each stream
@@ -293,17 +307,7 @@ class Aedat4Writer:
         """Write an EVENT_DTYPE array (time-ordered, after anything written before)."""
         if len(ev) == 0:
             return
-        store = self._dv.EventStore()
-        push = store.push_back
-        for t, x, y, p in zip(
-            ev["t"].tolist(),
-            ev["x"].tolist(),
-            ev["y"].tolist(),
-            (ev["p"] > 0).tolist(),
-            strict=True,
-        ):
-            push(t, x, y, p)
-        self._writer.writeEvents(store)
+        self._writer.writeEvents(to_event_store(ev))
         self.counts["events"] += len(ev)
 
     def write_frame(self, image: np.ndarray, t_us: int, exposure_us: int) -> None:

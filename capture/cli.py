@@ -43,6 +43,9 @@ def capture_cmd(
     serial: str | None = typer.Option(None, help="davis: the camera's serial number"),
     frame_interval: str = typer.Option("1/30s", help="davis: time between frames"),
     realtime: bool = typer.Option(False, help="replay: at the recording's own pace"),
+    color_mode: str = typer.Option("DEFAULT", help="davis: DEFAULT or GRAYSCALE"),
+    imu: bool = typer.Option(True, help="davis: record the IMU"),
+    ba_filter: str | None = typer.Option(None, help="davis: hardware BA filter window, e.g. 2ms"),
 ) -> None:
     """Record a DAVIS346C, replay a recording, or simulate one with ground truth."""
     from capture.units import parse_duration_us, parse_resolution
@@ -81,10 +84,16 @@ def capture_cmd(
         return
     from capture.davis import CaptureSettings, capture_davis
 
-    settings = CaptureSettings(
-        exposure_us=parse_duration_us(exposure or "10ms", "exposure"),
-        frame_interval_us=parse_duration_us(frame_interval, "frame interval"),
-    )
+    try:
+        settings = CaptureSettings(
+            exposure_us=parse_duration_us(exposure or "10ms", "exposure"),
+            frame_interval_us=parse_duration_us(frame_interval, "frame interval"),
+            color_mode=color_mode,
+            imu=imu,
+            ba_filter_us=parse_duration_us(ba_filter, "BA filter") if ba_filter else None,
+        )
+    except ValidationError as exc:
+        raise EvhdrError(_first_error(exc)) from None
     capture_davis(output, duration or "6s", serial, settings)
 
 

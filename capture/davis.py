@@ -9,6 +9,7 @@ from __future__ import annotations
 import time
 from datetime import timedelta
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -33,7 +34,9 @@ class CaptureSettings(BaseModel):
     exposure_us: int = Field(10_000, gt=0, description="fixed exposure (auto-exposure is off)")
     frame_interval_us: int = Field(33_333, gt=0, description="time between frames")
     auto_exposure: bool = Field(False, description="the method needs a known exposure: off")
-    color_mode: str = Field("DEFAULT", description="dv DAVIS ColorMode: DEFAULT or GRAYSCALE")
+    color_mode: Literal["DEFAULT", "GRAYSCALE"] = Field(
+        "DEFAULT", description="dv DAVIS ColorMode: DEFAULT (colour) or GRAYSCALE"
+    )
     imu: bool = Field(True, description="record the IMU")
     ba_filter_us: int | None = Field(
         None, gt=0, description="hardware background-activity filter window; None = off"
@@ -80,7 +83,7 @@ def apply_settings(camera, s: CaptureSettings) -> dict:
     camera.setImuRunningAccelerometer(s.imu)
     camera.setImuRunningGyroscope(s.imu)
     if s.ba_filter_us:
-        camera.setBackgroundActivityFilter(True, timedelta(microseconds=s.ba_filter_us))
+        camera.setBackgroundActivityFilter(s.ba_filter_us // 250)  # dv takes units of 250 us
     for name, (coarse, fine) in s.biases.items():
         bias = getattr(dv.io.camera.DAVIS.Davis346BiasCF, name)
         camera.setDavis346BiasCoarseFine(bias, coarse, fine)
@@ -186,7 +189,8 @@ def capture_davis(
         "dv_processing": dv.__version__,
         "start_unix": time.time(),
     }
-    if "HIGH" in str(info["usb"]).upper() and "SUPER" not in str(info["usb"]).upper():
+    usb = str(info["usb"]).upper()  # dv's libusb_speed: ...HIGH = USB 2, ...SUPER = USB 3
+    if "HIGH" in usb or "FULL" in usb:
         print("warning: the camera is on a USB 2 link; use a USB 3 port to avoid dropped data.")
     source = DavisSource(camera)
     with StopFlag() as stop:

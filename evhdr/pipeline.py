@@ -136,7 +136,9 @@ class Pipeline:
         else:
             from capture.davis import capture_davis
 
-            res = capture_davis(out, src.duration or "6s")
+            res = capture_davis(
+                out, src.duration or "6s", src.serial, src.capture, status=self.progress
+            )
         from capture.aedat4 import read_aedat4
 
         return {"summary": summarize(read_aedat4(out)), "stop_reason": res.reason}

@@ -9,6 +9,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from capture.davis import CaptureSettings
 from capture.errors import EvhdrError
 from capture.sim.config import SimConfig
 from evhdr.config import TrainConfig
@@ -29,6 +30,10 @@ class SourceConfig(Strict):
     start: str | None = Field(None, description="recording: window start, e.g. 1s")
     duration: str | None = Field(None, description="recording / davis: window length, e.g. 6s")
     sim: SimConfig = Field(default_factory=SimConfig, description="sim: simulator settings")
+    capture: CaptureSettings = Field(
+        default_factory=CaptureSettings, description="davis: camera settings"
+    )
+    serial: str | None = Field(None, description="davis: the camera's serial number")
 
 
 class CalibrationConfig(Strict):

@@ -78,7 +78,9 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
     tmp = run_dir / ".report.html.partial"
     tmp.write_text(doc)
     os.replace(tmp, out)
-    (stage_dir / "report.html.sha").write_text(str(hash(doc)))
+    import hashlib
+
+    (stage_dir / "report.sha256").write_text(hashlib.sha256(doc.encode()).hexdigest())
     return out
 
 

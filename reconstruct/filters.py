@@ -28,15 +28,9 @@ def background_activity_filter(
     within ``window_us``). Converts through dv.EventStore: about 1 us per event."""
     import dv_processing as dv
 
-    store = dv.EventStore()
-    for t, x, y, p in zip(
-        events["t"].tolist(),
-        events["x"].tolist(),
-        events["y"].tolist(),
-        (events["p"] > 0).tolist(),
-        strict=True,
-    ):
-        store.push_back(t, x, y, p)
+    from capture.aedat4 import to_event_store
+
+    store = to_event_store(events)
     f = dv.noise.BackgroundActivityNoiseFilter((width, height), timedelta(microseconds=window_us))
     f.accept(store)
     out = f.generateEvents().numpy()

@@ -17,13 +17,14 @@ import cv2
 import numpy as np
 
 from calibrate.camera import Camera, camera_rays
+from calibrate.poses import write_transforms
 from capture.exr import write_exr
 from capture.recording import IMU_DTYPE, Recording, channel_map
 from capture.sim.config import SimConfig
 from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table
 from capture.sim.events import EventGenerator, background_activity, log_intensity
 from capture.sim.scene import Scene, build_scene
-from capture.sim.trajectory import HandheldTrajectory, opencv_to_opengl
+from capture.sim.trajectory import HandheldTrajectory
 
 
 @dataclass
@@ -194,36 +195,18 @@ def write_ground_truth(sim: Simulation, folder: str | Path) -> Path:
     shutil.rmtree(tmp, ignore_errors=True)
     (tmp / "hdr").mkdir(parents=True)
     rec, cam = sim.recording, sim.camera
-    frames = []
-    for img, c2w, t, e in zip(
-        sim.hdr, sim.poses, rec.frame_t_us, rec.frame_exposure_us, strict=True
-    ):
-        name = f"hdr/{int(t)}.exr"
+    names = [f"hdr/{int(t)}.exr" for t in rec.frame_t_us]
+    for img, name in zip(sim.hdr, names, strict=True):
         write_exr(tmp / name, img)
-        frames.append(
-            {
-                "file_path": name,
-                "transform_matrix": opencv_to_opengl(c2w).tolist(),
-                "timestamp_us": int(t),
-                "exposure_us": int(e),
-            }
-        )
-    transforms = {
-        "camera_model": "OPENCV",
-        "fl_x": cam.fx,
-        "fl_y": cam.fy,
-        "cx": cam.cx,
-        "cy": cam.cy,
-        "w": cam.width,
-        "h": cam.height,
-        "k1": cam.k1,
-        "k2": cam.k2,
-        "p1": cam.p1,
-        "p2": cam.p2,
-        "frames": frames,
-        "depth_range": list(sim.depth_range),
-    }
-    (tmp / "transforms.json").write_text(json.dumps(transforms, indent=1))
+    write_transforms(
+        tmp / "transforms.json",
+        cam,
+        rec.frame_t_us,
+        sim.poses,
+        extra={"depth_range": list(sim.depth_range)},
+        file_paths=names,
+        frame_extra=[{"exposure_us": int(e)} for e in rec.frame_exposure_us],
+    )
     p = sim.config.resolved()
     ln_e = np.linspace(-14.0, 0.0, 281)
     table = crf_table(sim.config.crf, p["gain"], ln_e)

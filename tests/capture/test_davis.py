@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from capture.aedat4 import read_aedat4
+from capture.aedat4 import read_aedat4, to_event_store
 from capture.davis import CaptureSettings, _open_error, capture_davis, open_davis
 from capture.errors import EvhdrError
 from capture.live import StopFlag
@@ -86,15 +86,7 @@ class FakeDavis:
         if len(ev) == 0:
             return None
         self._served = True
-        store = dv.EventStore()
-        for t, x, y, p in zip(
-            ev["t"].tolist(),
-            ev["x"].tolist(),
-            ev["y"].tolist(),
-            (ev["p"] > 0).tolist(),
-            strict=True,
-        ):
-            store.push_back(t, x, y, p)
+        store = to_event_store(ev)
         return store
 
     def getNextFrame(self):
@@ -122,11 +114,19 @@ def test_fake_camera_capture_applies_settings_and_writes_sidecar(small_sim, tmp_
     rec = small_sim["sim"].recording
     cam = FakeDavis(rec)
     out = tmp_path / "live.aedat4"
-    settings = CaptureSettings(exposure_us=8000, frame_interval_us=40_000, color_mode="DEFAULT")
+    settings = CaptureSettings(
+        exposure_us=8000,
+        frame_interval_us=40_000,
+        color_mode="DEFAULT",
+        ba_filter_us=2000,
+        biases={"On": (5, 255)},
+    )
     res = capture_davis(out, "500ms", settings=settings, open_camera=lambda s: cam, status=False)
     assert res.reason == "duration reached"
     assert cam.auto is False and cam.exposure == timedelta(microseconds=8000)
     assert cam.interval == timedelta(microseconds=40_000) and "setColorMode" in cam.calls
+    assert cam.calls["setBackgroundActivityFilter"] == (8,)  # in units of 250 us
+    assert cam.calls["setDavis346BiasCoarseFine"][1:] == (5, 255)
     back = read_aedat4(out)
     t0 = rec.time_range_us()[0]
     expected = rec.events[rec.events["t"] < rec.events["t"][0] + 500_000]
