@@ -72,7 +72,7 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
         "<!doctype html><html><head><meta charset='utf-8'><title>evhdr report</title>"
         "<style>body{font-family:sans-serif;margin:2em}img{image-rendering:pixelated;"
         "margin:2px}table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:2px 6px;"
-        "text-align:left}</style></head><body>" + "\n".join(parts) + "</body></html>"
+        "text-align:left}</style></head><body>" + "\n".join(parts) + _SLIDER_JS + "</body></html>"
     )
     out = run_dir / "report.html"
     tmp = run_dir / ".report.html.partial"
@@ -82,6 +82,18 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
 
     (stage_dir / "report.sha256").write_text(hashlib.sha256(doc.encode()).hexdigest())
     return out
+
+
+# each exposure slider swaps its LDR image and label (data in the slider's data-views)
+_SLIDER_JS = """<script>
+for (const el of document.querySelectorAll("input[data-views]")) {
+  const v = JSON.parse(el.dataset.views);
+  el.addEventListener("input", () => {
+    document.getElementById(el.dataset.target).src = v.srcs[el.value];
+    document.getElementById("lab_" + el.dataset.target).textContent = v.labels[el.value];
+  });
+}
+</script>"""
 
 
 def _views(run_dir: Path) -> list[str]:
@@ -105,12 +117,12 @@ def _views(run_dir: Path) -> list[str]:
             srcs = [p.relative_to(run_dir).as_posix() for p in ldr]
             labels = [p.stem.rsplit("_", 1)[1] for p in ldr]
             if srcs:
+                data = html.escape(json.dumps({"srcs": srcs, "labels": labels}))
                 parts.append(
                     f"<h3>LDR at several exposures ({html.escape(stem)})</h3>"
-                    f"<input type='range' min='0' max='{len(srcs) - 1}' value='0' id='exp_{v}' "
-                    f"oninput=\"document.getElementById('ldr_{v}').src={json.dumps(srcs)}"
-                    f"[this.value];document.getElementById('lab_{v}').textContent="
-                    f"{json.dumps(labels)}[this.value]\"> <span id='lab_{v}'>{labels[0]}</span>"
+                    f"<input type='range' min='0' max='{len(srcs) - 1}' value='0' "
+                    f'data-target="ldr_{v}" data-views="{data}"> '
+                    f"<span id='lab_ldr_{v}'>{html.escape(labels[0])}</span>"
                     f"<br><img id='ldr_{v}' src='{srcs[0]}' width='480' alt='LDR'>"
                 )
         if (folder / "crf.png").exists():

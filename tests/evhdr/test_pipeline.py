@@ -1,6 +1,9 @@
 """End-to-end: `evhdr run` on a tiny configuration through every stage."""
 
+import importlib.util
 import json
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -63,9 +66,55 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     assert np.isfinite(metrics["mean"]["hdr_psnr"]) and metrics["set"] == "test"
     assert metrics["alignment"]["rot_err_deg_max"] < 5
     html = (run / "report.html").read_text()
-    assert "HDR views (test)" in html and "Learned CRF" in html and "type='range'" in html
+    assert (
+        "HDR views (test)" in html
+        and "Learned CRF" in html
+        and "type='range'" in html
+        and "data-views" in html
+    )
     assert "HDR PSNR (test views)" in output
     assert not list(run.glob(".*.partial"))
+
+
+CHROMIUM = "/usr/bin/chromium"
+
+
+def test_report_loads_in_headless_chromium(tiny_pipeline):
+    """The report opens from disk in a real browser: no script errors, no failed requests,
+    every image decoded, and the exposure slider swaps the LDR image."""
+    if not Path(CHROMIUM).exists() or importlib.util.find_spec("playwright") is None:
+        if os.environ.get("EVHDR_REQUIRE_BROWSER"):
+            pytest.fail(f"{CHROMIUM} or playwright missing (apt-get install chromium)")
+        pytest.skip("no chromium here: apt-get install chromium to run this test")
+    from playwright.sync_api import sync_playwright
+
+    folder, _, _ = tiny_pipeline
+    report = folder / "runs" / "tiny" / "report.html"
+    errors: list[str] = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(
+            executable_path=CHROMIUM,
+            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+        )
+        page = browser.new_page()
+        page.on("pageerror", lambda e: errors.append(f"script: {e}"))
+        page.on("console", lambda m: m.type == "error" and errors.append(f"console: {m.text}"))
+        page.on("requestfailed", lambda r: errors.append(f"request: {r.url}"))
+        page.goto(report.as_uri(), wait_until="load")
+        images = page.eval_on_selector_all(
+            "img", "els => els.map(e => [e.getAttribute('src'), e.complete, e.naturalWidth])"
+        )
+        slider = page.locator("input[type=range]").first
+        before = page.locator("img[alt=LDR]").first.get_attribute("src")
+        slider.fill("2")
+        page.wait_for_function("document.querySelector('img[alt=LDR]').complete")
+        after = page.locator("img[alt=LDR]").first.evaluate("e => [e.src, e.naturalWidth]")
+        browser.close()
+    assert not errors, errors
+    assert len(images) >= 8  # previews of every test view, the LDR view, the CRF plot
+    broken = [src for src, done, w in images if not (done and w > 0)]
+    assert not broken, f"images that did not load: {broken}"
+    assert after[0] != before and after[0].endswith(".png") and after[1] > 0
 
 
 def test_second_run_skips_every_stage(tiny_pipeline):
