@@ -13,7 +13,6 @@ import argparse
 import json
 import resource
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,7 @@ def make_data(folder: Path, w: int, h: int) -> tuple[Path, np.ndarray]:
 
 class Probe:
     """HDR PSNR on a fixed pixel subset of a few training views, every ``every_s`` seconds of
-    training time (its own time is not counted)."""
+    training time (a callback's own time is not counted as training by ``Trainer.fit``)."""
 
     def __init__(self, gt: np.ndarray, every_s: float, n_px: int = 4000) -> None:
         self.gt, self.every = gt, every_s
@@ -53,19 +52,13 @@ class Probe:
         self.views = np.linspace(0, len(gt) - 1, 5).astype(int)
         self.px = rng.integers(0, gt.shape[1] * gt.shape[2], n_px)
         self.curve: list[tuple[float, float]] = []
-        self.paused = 0.0
         self._next = 0.0
 
-    def train_time(self, t: Trainer) -> float:
-        return t.elapsed - self.paused
-
     def __call__(self, t: Trainer) -> None:
-        if self.train_time(t) < self._next:
+        if t.elapsed < self._next:
             return
-        t0 = time.monotonic()
-        self.curve.append((self.train_time(t), self.measure(t)))
-        self._next = self.train_time(t) + self.every
-        self.paused += time.monotonic() - t0
+        self.curve.append((t.elapsed, self.measure(t)))
+        self._next = t.elapsed + self.every
 
     @torch.no_grad()
     def measure(self, t: Trainer) -> float:
@@ -81,23 +74,12 @@ class Probe:
 
 
 def run(ds: Path, gt: np.ndarray, out: Path, minutes: float, field: str, every_s: float):
-    cfg = TrainConfig(
-        field=field,
-        iters=100_000 if field == "mlp" else int(minutes * 250),
-        minutes=minutes,
-        threads=2,
-    )
+    # the budget is the wall time: the lr decays over it (iters only caps the steps)
+    cfg = TrainConfig(field=field, iters=1_000_000, minutes=minutes, threads=2)
     t = Trainer(ds, out, cfg)
     probe = Probe(gt, every_s)
-    cfg_budget = minutes * 60
-    t.cfg = cfg.model_copy(update={"minutes": None})
-
-    def cb(tr: Trainer) -> bool:
-        probe(tr)
-        return probe.train_time(tr) > cfg_budget
-
-    t.fit(progress=False, callback=cb)
-    probe.curve.append((probe.train_time(t), probe.measure(t)))
+    t.fit(progress=False, callback=probe)
+    probe.curve.append((t.elapsed, probe.measure(t)))
     views = probe.views
     full = []
     for v in views:

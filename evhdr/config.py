@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from capture.errors import EvhdrError
 
@@ -18,18 +18,34 @@ class TrainConfig(BaseModel):
         "tensorf", description="tensorf: fast factorised grid (default); mlp: the paper's MLP"
     )
     grid_res: int = Field(128, ge=16, le=512, description="tensorf final grid resolution per axis")
-    grid_res_start: int = Field(64, ge=8, le=512, description="tensorf starting resolution")
+    grid_res_start: int = Field(
+        32,
+        ge=8,
+        le=512,
+        description="tensorf starting resolution: a coarse grid carries the events' level "
+        "changes across large areas (a saturated wall) in few steps; measured on the default "
+        "scene at 173x130, starting at 32 rather than 64 gave +1.5 dB at 750 steps",
+    )
     upsample_at: list[int] = Field(
-        [250, 500], description="steps at which the tensorf grid grows toward grid_res"
+        [150, 300, 450, 600],
+        description="steps at which the tensorf grid grows (geometrically) toward grid_res",
     )
     viewdirs: bool = Field(False, description="tensorf: feed the view direction to the MLP")
     n_samples: int = Field(96, ge=8, description="samples per ray")
-    occupancy_res: int = Field(64, ge=8, description="empty-space grid resolution; 0 = off")
+    occupancy_res: int = Field(
+        64, ge=0, description="empty-space grid resolution (at least 8); 0 = off"
+    )
     occupancy_from: int = Field(300, ge=0, description="first step that skips empty space")
     occupancy_every: int = Field(200, ge=1, description="steps between grid updates")
     batch_pixels: int = Field(512, ge=1, description="event samples per step (2 rays each)")
     iters: int = Field(2000, ge=1, description="optimisation steps")
-    minutes: float | None = Field(None, gt=0, description="wall-time budget; stops early")
+    minutes: float | None = Field(
+        None,
+        gt=0,
+        description="wall-time budget in minutes; stops when spent, and the lr decays over "
+        "whichever of iters and minutes runs out first (a timed run is then not bit-for-bit "
+        "repeatable)",
+    )
     lr: float | None = Field(
         None,
         gt=0,
@@ -64,6 +80,13 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, description="random seed")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto = CUDA if present")
     threads: int | None = Field(None, ge=1, description="CPU threads for torch; None = default")
+
+    @field_validator("occupancy_res")
+    @classmethod
+    def _occupancy(cls, v: int) -> int:
+        if 0 < v < 8:
+            raise ValueError("use 0 (off) or a resolution of at least 8")
+        return v
 
     @property
     def lr_start(self) -> float:

@@ -1,8 +1,10 @@
 """Radiance fields F: position (and optionally view direction) -> density and log radiance.
 
-Interface (a Protocol): ``field(x, d) -> (sigma [N], log_radiance [N, 3])`` with x [N, 3]
-points normalised to the field's box [-1, 1]^3 and d [N, 3] unit directions. The HDR radiance
-is exp(log_radiance): linear, positive, any dynamic range.
+Interface (a Protocol): ``field(x, d) -> (sigma [N], log_radiance [N, 3])`` and
+``field.density(x)``, with x [N, 3] points normalised to the field's box [-1, 1]^3 and d [N, 3]
+unit directions. The HDR radiance is exp(log_radiance): linear, positive, any dynamic range.
+A field that evaluates its radiance apart from its density (``field.radiance(x, d)``) is
+rendered in two passes, radiance only where a sample's weight shows (evhdr/model.py).
 
 - ``TensorVMField``: the fast default, a TensoRF-style vector-matrix factorisation (three
   planes and three lines per component, read with 2-D ``grid_sample``) and a tiny MLP.
@@ -106,11 +108,15 @@ class TensorVMField(nn.Module):
         """Density, 1 / world unit; starts near empty (softplus(-5) = 0.007) as in TensoRF."""
         return F.softplus(self.sigma_vm(x).sum(-1) * self.density_scale - 2.0)
 
-    def forward(self, x: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def radiance(self, x: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """Log radiance [N, 3] at x [N, 3] seen along d [N, 3]."""
         feat = self.app_vm(x)
         if self.viewdirs:
             feat = torch.cat([feat, positional_encoding(d, 4)], -1)
-        return self.density(x), self.mlp(feat)
+        return self.mlp(feat)
+
+    def forward(self, x: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.density(x), self.radiance(x, d)
 
     def upsample(self, res: int) -> None:
         self.sigma_vm.upsample(res)

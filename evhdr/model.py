@@ -10,7 +10,7 @@ from torch import nn
 
 from evhdr.crf import CRF
 from evhdr.fields import MLPField, TensorVMField
-from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples
+from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples, weights
 
 RADIANCE_EPS = 1e-6  # floor inside ln R (radiance units)
 
@@ -33,6 +33,7 @@ class EvHDRModel(nn.Module):
         self.near, self.far, self.n_samples = near, far, n_samples
         self.grid = OccupancyGrid(occupancy_res)
         self.use_grid = False
+        self.weight_threshold = 1e-4  # samples weighing less get no radiance evaluation
 
     def normalise(self, x: torch.Tensor) -> torch.Tensor:
         lo, hi = self.aabb
@@ -53,27 +54,53 @@ class EvHDRModel(nn.Module):
         delta = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e10)], -1)
         x = self.normalise(o[:, None] + t[..., None] * d[:, None])  # [R, S, 3]
         R, S = t.shape
-        sigma = torch.zeros(R, S, dtype=o.dtype, device=o.device)
-        logr = torch.zeros(R, S, 3, dtype=o.dtype, device=o.device)
         keep = (
             self.grid.lookup(x)
             if self.use_grid
             else torch.ones(R, S, dtype=torch.bool, device=o.device)
         )
-        if keep.any():
-            dirs = d[:, None].expand(R, S, 3)[keep]
-            s, lr = self.field(x[keep], dirs)
-            sigma = sigma.index_put((keep,), s)
-            logr = logr.index_put((keep,), lr)
-        rad, w = composite(sigma, torch.exp(logr), delta)
+        dirs = d[:, None].expand(R, S, 3)
+        if hasattr(self.field, "radiance"):
+            sigma, logr, w = self._two_pass(x, dirs, keep, delta)
+        else:
+            sigma = torch.zeros(R, S, dtype=o.dtype, device=o.device)
+            logr = torch.zeros(R, S, 3, dtype=o.dtype, device=o.device)
+            if keep.any():
+                s, lr = self.field(x[keep], dirs[keep])
+                sigma = sigma.index_put((keep,), s)
+                logr = logr.index_put((keep,), lr)
+            w = None
+        rad, w = composite(sigma, torch.exp(logr), delta, w=w)
         opacity = w[:, :-1].sum(-1)  # before the backdrop
-        self.last_sigma = sigma
+        self.last_sigma, self.last_weights = sigma, w.detach()
         return {
             "radiance": rad,
             "log_radiance": torch.log(rad + RADIANCE_EPS),
             "opacity": opacity,
             "depth": (w * t).sum(-1),
         }
+
+    def _two_pass(
+        self, x: torch.Tensor, dirs: torch.Tensor, keep: torch.Tensor, delta: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Density at every kept sample, radiance only where the sample's weight can show
+        (TensoRF's appearance mask): x, dirs [R, S, 3], keep [R, S] -> sigma [R, S],
+        log radiance [R, S, 3], weights [R, S]."""
+        R, S = keep.shape
+        sigma = torch.zeros(R, S, dtype=x.dtype, device=x.device)
+        if keep.any():
+            sigma = sigma.index_put((keep,), self.field.density(x[keep]))
+        w = weights(sigma, delta)
+        show = w.detach() > self.weight_threshold
+        logr = torch.zeros(R, S, 3, dtype=x.dtype, device=x.device)
+        if show.any():
+            logr = logr.index_put((show,), self.field.radiance(x[show], dirs[show]))
+        # a skipped sample takes its ray's mean shown log radiance (no gradient), so the density
+        # gradient in front of a surface is not biased by an arbitrary stand-in colour
+        ws = (w.detach() * show)[..., None]
+        fill = (ws * logr.detach()).sum(1) / ws.sum(1).clamp(min=1e-12)  # [R, 3]
+        logr = torch.where(show[..., None], logr, fill[:, None, :])
+        return sigma, logr, w
 
     def ldr(
         self, log_radiance: torch.Tensor, exposure_s: torch.Tensor, eexp: torch.Tensor

@@ -36,16 +36,24 @@ def stratified_samples(
     return near[:, None] + (far - near)[:, None] * frac
 
 
+def weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
+    """Eq. 2's sample weights T_k * alpha_k [R, S] from density sigma [R, S] (1/world unit) and
+    sample lengths delta [R, S] (world units)."""
+    alpha = 1.0 - torch.exp(-sigma * delta)
+    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1), -1)
+    return alpha * trans[:, :-1]
+
+
 def composite(
-    sigma: torch.Tensor, radiance: torch.Tensor, delta: torch.Tensor
+    sigma: torch.Tensor,
+    radiance: torch.Tensor,
+    delta: torch.Tensor,
+    w: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Quadrature of Eq. 2: sigma [R, S] (1/world unit), radiance [R, S, 3] (linear), delta
-    [R, S] (world units) -> rendered radiance [R, 3] and weights [R, S]."""
-    alpha = 1.0 - torch.exp(-sigma * delta)
-    trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1), -1)[
-        :, :-1
-    ]
-    w = alpha * trans
+    [R, S] (world units) -> rendered radiance [R, 3] and weights [R, S] (pass ``w`` when the
+    weights are already computed from the same sigma and delta)."""
+    w = weights(sigma, delta) if w is None else w
     return (w[..., None] * radiance).sum(1), w
 
 

@@ -70,9 +70,18 @@ def event_weight(cfg: TrainConfig, step: int) -> float:
     return 0.0 if step < a else cfg.w_event * (step - a) / max(b - a, 1)
 
 
-def set_lr(opt: torch.optim.Optimizer, cfg: TrainConfig, step: int) -> None:
-    """Exponential decay from lr to lr_final over cfg.iters steps."""
-    f = (cfg.lr_end / cfg.lr_start) ** min(step / max(cfg.iters, 1), 1.0)
+def progress(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
+    """How far through its budget a run is, in [0, 1]: the larger of the step fraction and,
+    with a wall-time budget, the time fraction (so the lr has decayed when either runs out)."""
+    f = step / max(cfg.iters, 1)
+    if cfg.minutes:
+        f = max(f, elapsed_s / (cfg.minutes * 60))
+    return min(f, 1.0)
+
+
+def set_lr(opt: torch.optim.Optimizer, cfg: TrainConfig, frac: float) -> None:
+    """Exponential decay from lr to lr_final over the run; frac from ``progress``."""
+    f = (cfg.lr_end / cfg.lr_start) ** frac
     for g in opt.param_groups:
         g["lr"] = g["base"] * f
 
@@ -188,7 +197,7 @@ class Trainer:
         if cfg.field == "tensorf" and res != m.field.res:
             m.field.upsample(res)  # new parameter shapes: a fresh optimiser state
             self.opt = make_optimizer(cfg, m)
-        set_lr(self.opt, cfg, self.step)
+        set_lr(self.opt, cfg, progress(cfg, self.step, self.elapsed))
         b = sample_batch(self.data, self.pair_ids, self.pixels, cfg.batch_pixels, g, cfg.use_eexp)
         dev = self.device
         out = m.render_rays(b.o.to(dev), b.d.to(dev), generator=g)
@@ -247,8 +256,12 @@ class Trainer:
                 self.elapsed = time.monotonic() - start_wall
                 rays = 2 * cfg.batch_pixels
                 bar.update(self.step, last, rays)
-                if callback is not None and callback(self):
-                    break  # the callback asked to stop
+                if callback is not None:
+                    t_cb = time.monotonic()
+                    stop = callback(self)
+                    start_wall += time.monotonic() - t_cb  # a callback's time is not training
+                    if stop:
+                        break  # the callback asked to stop
                 if self.step % cfg.checkpoint_every == 0:
                     self.save()
         finally:

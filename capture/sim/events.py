@@ -13,7 +13,12 @@ import numpy as np
 
 from capture.recording import EVENT_DTYPE
 
-LOG_EPS = 1e-3  # radiance floor inside the log (the photoreceptor's dark current)
+# Radiance floor inside the log (the photoreceptor's dark current). The DAVIS346's event pixels
+# span about 120 dB against the frames' 56.7 dB (iniVation's datasheet), so the floor sits far
+# below the darkest level a frame resolves: 1e-5 is ~92 dB under the radiance that saturates a
+# 10 ms frame (X_WHITE / 0.01 s = 0.4). (It was 1e-3, 52 dB under: inside the frames' range,
+# which blunted the events' contrast in every shadow, unlike the sensor.)
+LOG_EPS = 1e-5
 
 
 def log_intensity(radiance_c: np.ndarray) -> np.ndarray:

@@ -85,7 +85,9 @@ def simulate(cfg: SimConfig) -> Simulation:
 
     # events: sample log intensity at render_hz, interpolate crossings in between
     n_steps = max(2, int(math.ceil(cfg.duration_s * p["render_hz"])))
-    times = np.linspace(0.0, cfg.duration_s, n_steps + 1)
+    # the recording spans [start, start + duration): the last render is 1 us before its end, so
+    # no crossing can round onto the end
+    times = np.linspace(0.0, cfg.duration_s - 1e-6, n_steps + 1)
     t_us = cfg.start_us + times * 1e6
     gen = EventGenerator(
         log_intensity(own_channel(render(0.0))),

@@ -107,3 +107,31 @@ def test_hdr_metrics_scale_fit_and_identity():
     m = hdr_metrics(pred, gt)
     assert m["hdr_psnr"] > 80 and m["hdr_psnr_raw"] < 30
     assert m["hdr_lpips"] == "n/a" or isinstance(m["hdr_lpips"], float)
+
+
+def test_two_pass_render_matches_the_full_render():
+    """Radiance evaluated only where a sample's weight exceeds 1e-4 changes the rendered
+    radiance by at most the skipped weight; gradients reach the density and the radiance."""
+    from evhdr.fields import TensorVMField
+    from evhdr.model import EvHDRModel
+
+    torch.manual_seed(0)
+    field = TensorVMField(res=16, log_radiance_bias=0.0)
+    with torch.no_grad():  # dense enough that each ray turns opaque partway
+        for p in [*field.sigma_vm.planes, *field.sigma_vm.lines]:
+            p.add_(0.5)
+    aabb = torch.tensor([[-1.0, -1, -1], [1, 1, 1]])
+    model = EvHDRModel(field, aabb, 0.1, 4.0, n_samples=64)
+    o = torch.tensor([[0.0, 0, -2]]).expand(32, 3)
+    d = torch.nn.functional.normalize(torch.randn(32, 3) * 0.2 + torch.tensor([0, 0, 1.0]), dim=-1)
+    model.weight_threshold = -1.0  # every sample
+    full = model.render_rays(o, d)["radiance"].detach()
+    model.weight_threshold = 1e-4
+    out = model.render_rays(o, d)
+    skipped = out["radiance"].detach()
+    assert torch.allclose(skipped, full, atol=64 * 1e-4 * float(full.max()))
+    shown = (model.last_weights > 1e-4).float().mean()
+    assert 0.05 < shown < 0.8  # samples were skipped
+    out["radiance"].sum().backward()
+    assert field.sigma_vm.planes[0].grad.abs().sum() > 0
+    assert field.app_vm.planes[0].grad.abs().sum() > 0
