@@ -64,14 +64,13 @@ def eval_cmd(
     json_out: Path | None = typer.Option(None, "--json", help="write the results as JSON"),
 ) -> None:
     """Evaluate a run against ground truth: HDR PSNR/SSIM/LPIPS raw and scale-fitted."""
-    import json
 
-    from evhdr.evaluate import evaluate, to_markdown
+    from evhdr.evaluate import evaluate, to_json, to_markdown
     from evhdr.export import load_run
 
     if views not in ("test", "train", "all"):
         raise EvhdrError(f"--views {views!r}: choose test, train or all.")
     res = evaluate(load_run(run), gt, views)
     if json_out:
-        json_out.write_text(json.dumps(res, indent=1))
+        json_out.write_text(to_json(res))
     typer.echo(to_markdown(res))

@@ -2,7 +2,10 @@
 (docs/ground-truth.md): poses are aligned by a similarity fitted on camera centres matched by
 timestamp (when the run's poses came from COLMAP, they live in COLMAP's frame), the run renders
 at the aligned ground-truth poses, and HDR figures follow the HDR-NeRF protocol (raw and after
-one global scale factor)."""
+one global scale factor). LDR figures compare the run's own LDR view at an exposure (its HDR
+through its learned CRF: both in the run's scale, so no scale is fitted) with the ground
+truth's: ``ldr/<timestamp_us>_<exposure_us>us.png`` where the folder has them, else the ground
+truth's HDR through its CRF table (``crf.csv``)."""
 
 from __future__ import annotations
 
@@ -16,12 +19,20 @@ from calibrate.align import align_poses
 from calibrate.poses import load_poses
 from capture.errors import EvhdrError
 from capture.exr import read_exr
-from evhdr.export import Run, render_image
-from evhdr.metrics import fit_scale, hdr_metrics
+from evhdr.export import Run
+from evhdr.metrics import fit_scale, hdr_metrics, ldr_metrics
 
 
-def evaluate(run: Run, gt_dir: str | Path, views: str = "test", scale: float = 1.0) -> dict:
-    """Per-view and mean metrics; ``views`` test (held-out frames), train or all."""
+def evaluate(
+    run: Run,
+    gt_dir: str | Path,
+    views: str = "test",
+    scale: float = 1.0,
+    exposures_s: list[float] | None = None,
+) -> dict:
+    """Per-view and mean metrics; ``views`` test (held-out frames), train or all; ``scale``
+    resizes the images; ``exposures_s`` for the LDR figures (None: the run's median frame
+    exposure x 1/4, 1 and 4)."""
     gt_dir = Path(gt_dir)
     tr_path = gt_dir / "transforms.json"
     if not tr_path.exists():
@@ -59,7 +70,7 @@ def evaluate(run: Run, gt_dir: str | Path, views: str = "test", scale: float = 1
         c2w = np.eye(4)
         c2w[:3, :3] = R.T @ g[:3, :3]
         c2w[:3, 3] = R.T @ (g[:3, 3] - t) / s
-        img = render_image(run.model, K, torch.from_numpy(c2w).float(), w, h)["radiance"]
+        img = run.render(K, torch.from_numpy(c2w).float(), w, h)
         ref_img = read_exr(gt_dir / files[ts])
         if scale != 1.0:
             import cv2
@@ -69,19 +80,34 @@ def evaluate(run: Run, gt_dir: str | Path, views: str = "test", scale: float = 1
         gts.append(ref_img)
         names.append(ts)
     global_scale = fit_scale(np.stack(preds), np.stack(gts))
+    if exposures_s is None:
+        dt = float(np.median(data.exposure_s.numpy()))
+        exposures_s = [dt / 4, dt, dt * 4]
+    table = _crf_table(gt_dir / "crf.csv")
     per_view = []
     for ts, p, g in zip(names, preds, gts, strict=True):
         m = hdr_metrics(p, g, scale=global_scale)
-        per_view.append({"timestamp_us": ts, **{k: v for k, v in m.items() if k != "scale"}})
+        row = {"timestamp_us": ts, **{k: v for k, v in m.items() if k != "scale"}}
+        for e in exposures_s:
+            ref = _gt_ldr(gt_dir, ts, e, g, table, (w, h))
+            if ref is not None:
+                lm = ldr_metrics(run.ldr(p, e), ref)
+                row.update({f"{k}_{round(e * 1e6)}us": v for k, v in lm.items()})
+        per_view.append(row)
     mean = {}
     for key in ("hdr_psnr", "hdr_psnr_raw", "hdr_ssim", "hdr_ssim_raw"):
         vals = [v[key] for v in per_view if isinstance(v.get(key), float)]
         mean[key] = float(np.mean(vals)) if vals else "n/a"
     lp = [v["hdr_lpips"] for v in per_view if isinstance(v["hdr_lpips"], float)]
     mean["hdr_lpips"] = float(np.mean(lp)) if lp else "n/a"
-    crf = crf_error(run, gt_dir / "crf.csv", global_scale)
-    if crf is not None:
-        mean["crf_rms"] = crf
+    for kind in ("ldr_psnr", "ldr_ssim"):
+        keys = sorted({k for v in per_view for k in v if k.startswith(kind + "_")})
+        for k in keys:
+            mean[k] = float(np.mean([v[k] for v in per_view if k in v]))
+        if keys:  # over every view and exposure
+            mean[kind] = float(np.mean([v[k] for v in per_view for k in keys if k in v]))
+    if table is not None:
+        mean["crf_rms"] = crf_error(run, table, global_scale)
     return {
         "views": per_view,
         "mean": mean,
@@ -94,20 +120,66 @@ def evaluate(run: Run, gt_dir: str | Path, views: str = "test", scale: float = 1
             "frames": len(common),
         },
         "set": views,
+        "exposures_s": list(exposures_s),
+        "ldr_reference": "files"
+        if (gt_dir / "ldr").is_dir()
+        else ("crf.csv" if table is not None else "none"),
     }
 
 
-def crf_error(run: Run, table: Path, scale: float) -> float | None:
+def _ldr_reference(gt_dir: Path, table) -> str:
+    if (gt_dir / "ldr").is_dir():
+        return "ldr/ files"
+    return "ground-truth HDR through crf.csv" if table is not None else "none"
+
+
+def _crf_table(path: Path) -> np.ndarray | None:
+    """[K, 4] rows of ln_exposure, r, g, b, or None without a table."""
+    return np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2) if path.exists() else None
+
+
+def _gt_ldr(
+    gt_dir: Path, ts: int, exposure_s: float, hdr: np.ndarray, table, size: tuple[int, int]
+) -> np.ndarray | None:
+    """The ground truth's LDR view at an exposure: its PNG, else its HDR through its CRF."""
+    png = gt_dir / "ldr" / f"{ts}_{round(exposure_s * 1e6)}us.png"
+    if png.exists():
+        import cv2
+
+        img = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)[..., ::-1]
+        img = img.astype(np.float32) / (65535.0 if img.dtype == np.uint16 else 255.0)
+        if img.shape[1::-1] != size:
+            img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        return img
+    if table is None:
+        return None
+    x = np.log(np.maximum(hdr, 1e-12) * exposure_s)
+    return np.stack([np.interp(x[..., c], table[:, 0], table[:, 1 + c]) for c in range(3)], -1)
+
+
+def crf_error(run: Run, table: np.ndarray, scale: float) -> float:
     """RMS (LDR units) of the learned CRF against a ``ln_exposure,r,g,b`` table over the range
     the table does not clip (0.02-0.98). The exposure-scale ambiguity is removed with the same
     global scale s as the HDR figures: the run's G sees ln(R_run dt) = ln(R_gt dt) - ln s."""
-    if not table.exists():
-        return None
-    t = np.loadtxt(table, delimiter=",", skiprows=1)
-    x = torch.tensor(t[:, 0] - np.log(scale), dtype=torch.float32).to(run.model.aabb.device)
-    pred = run.model.crf.curve(x).cpu().numpy()
-    keep = (t[:, 1:] > 0.02) & (t[:, 1:] < 0.98)
-    return float(np.sqrt(np.mean((pred - t[:, 1:])[keep] ** 2)))
+    pred = run.crf_curve(table[:, 0] - np.log(scale))
+    keep = (table[:, 1:] > 0.02) & (table[:, 1:] < 0.98)
+    return float(np.sqrt(np.mean((pred - table[:, 1:])[keep] ** 2)))
+
+
+def to_json(res: dict) -> str:
+    """Strict JSON: a non-finite figure (PSNR of an exact render is inf) is written as a
+    string, "inf" or "nan"."""
+
+    def clean(v):
+        if isinstance(v, float) and not np.isfinite(v):
+            return "nan" if np.isnan(v) else ("inf" if v > 0 else "-inf")
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        return v
+
+    return json.dumps(clean(res), indent=1, allow_nan=False)
 
 
 def to_markdown(res: dict) -> str:
@@ -136,6 +208,12 @@ def to_markdown(res: dict) -> str:
         f"max rotation error {a['rot_err_deg_max']:.3f} deg, max position error "
         f"{a['pos_err_max']:.4g} ({100 * a['pos_err_frac_max']:.2f}% of the extent)."
     )
+    for k in sorted(k for k in m if k.startswith("ldr_psnr_")):
+        us = k.rsplit("_", 1)[1]
+        lines.append(
+            f"LDR at {us}: PSNR {m[k]:.3f} dB, SSIM {m['ldr_ssim_' + us]:.4f} "
+            f"(reference: {res['ldr_reference']})."
+        )
     if "crf_rms" in m:
         lines.append(f"CRF RMS error against the table: {m['crf_rms']:.4f} (LDR units).")
     lines.append(

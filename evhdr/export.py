@@ -26,10 +26,25 @@ from evhdr.train import CHECKPOINT, build_model, grid_resolution, pick_device
 
 @dataclass
 class Run:
+    """A trained run: what evaluation and export ask of it are the three methods below."""
+
     model: EvHDRModel
     data: TrainData
     cfg: TrainConfig
     folder: Path
+
+    def render(self, K: torch.Tensor, c2w: torch.Tensor, width: int, height: int) -> np.ndarray:
+        """HDR radiance H x W x 3 (linear, the run's own scale) seen from c2w [4, 4]."""
+        return render_image(self.model, K, c2w, width, height)["radiance"]
+
+    def ldr(self, radiance: np.ndarray, exposure_s: float) -> np.ndarray:
+        """LDR H x W x 3 in [0, 1] through the learned CRF at an exposure (no blur)."""
+        return ldr_at(self.model, radiance, exposure_s)
+
+    def crf_curve(self, ln_exposure: np.ndarray) -> np.ndarray:
+        """The learned CRF sampled at ln(R dt) values [K] (run's scale) -> [K, 3]."""
+        x = torch.tensor(ln_exposure, dtype=torch.float32).to(self.model.aabb.device)
+        return self.model.crf.curve(x).cpu().numpy()
 
 
 def load_run(folder: str | Path, dataset: str | Path | None = None) -> Run:

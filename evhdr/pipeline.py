@@ -226,7 +226,7 @@ class Pipeline:
         return out
 
     def evaluate(self, tmp: Path, record_dir: Path, slice_dir: Path, train_dir: Path) -> dict:
-        from evhdr.evaluate import evaluate
+        from evhdr.evaluate import evaluate, to_json
         from evhdr.export import load_run
 
         gt = self.cfg.evaluate.gt
@@ -239,7 +239,7 @@ class Pipeline:
         if views == "test" and self.cfg.train.holdout_every <= 1:
             views = "train"
         res = evaluate(load_run(train_dir, slice_dir / "dataset.h5"), gt, views)
-        (tmp / "metrics.json").write_text(json.dumps(res, indent=1))
+        (tmp / "metrics.json").write_text(to_json(res))
         return {"mean": res["mean"], "set": res["set"], "alignment": res["alignment"]}
 
     # --- the whole run ----------------------------------------------------------------

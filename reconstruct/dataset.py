@@ -140,28 +140,21 @@ def build_dataset(
         cam = cam.undistorted()
     for wmsg in warnings:
         print(f"warning: {wmsg}")
-    _write(
-        out,
-        rec,
-        recording,
-        cam,
-        cfg,
-        frames,
-        starts,
-        exps,
-        c2w,
-        idx,
-        chan,
-        mask,
-        np.array(pairs, np.int64).reshape(-1, 2),
-        np.array(intervals, np.int64).reshape(-1, 2),
-        counts,
-        eexp,
-        n_intra,
-        warnings,
-        len(events),
-        depth_range,
+    slices = Slices(
+        rgb=frames,
+        timestamp_us=starts,
+        exposure_us=exps,
+        recording_index=idx,
+        c2w=c2w,
+        channel=chan,
+        valid=mask,
+        pairs=np.array(pairs, np.int64).reshape(-1, 2),
+        interval_us=np.array(intervals, np.int64).reshape(-1, 2),
+        counts=counts,
+        eexp=eexp,
+        n_intra=n_intra,
     )
+    _write(out, slices, cam, depth_range, _attrs(rec, recording, cfg, warnings, len(events)))
     return SliceResult(out, len(idx), len(pairs), warnings)
 
 
@@ -207,63 +200,63 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _write(
-    out: Path,
-    rec,
-    rec_path,
-    cam,
-    cfg,
-    frames,
-    starts,
-    exps,
-    c2w,
-    idx,
-    chan,
-    mask,
-    pairs,
-    intervals,
-    counts,
-    eexp,
-    n_intra,
-    warnings,
-    n_events,
-    depth_range,
-) -> None:
+@dataclass
+class Slices:
+    """What the dataset file holds per frame, pixel and pair (names as in docs/dataset.md).
+    N frames, P pairs, H x W pixels."""
+
+    rgb: np.ndarray  # [N, H, W, 3] uint8 frames
+    timestamp_us: np.ndarray  # [N] exposure starts
+    exposure_us: np.ndarray  # [N]
+    recording_index: np.ndarray  # [N] frame index in the recording
+    c2w: np.ndarray  # [N, 4, 4] camera-to-world, OpenCV axes
+    channel: np.ndarray  # [H, W] Bayer channel 0 R, 1 G, 2 B
+    valid: np.ndarray  # [H, W] not a hot pixel
+    pairs: np.ndarray  # [P, 2] frame indices i, j
+    interval_us: np.ndarray  # [P, 2] the events' window [t_i, t_j)
+    counts: np.ndarray  # [P, H, W] signed event counts
+    eexp: np.ndarray  # [N, H, W] E_exp of each exposure
+    n_intra: np.ndarray  # [N] intra-exposure events
+
+
+def _attrs(rec: Recording, rec_path: Path, cfg: SliceConfig, warnings, n_events: int) -> dict:
+    """The file's top-level attributes: provenance, conventions, settings, versions."""
     import dv_processing
 
+    return {
+        "format": "evhdr-dataset",
+        "format_version": FORMAT_VERSION,
+        "pixel_arrangement": rec.pixel_arrangement,
+        "theta": cfg.theta,
+        "camera_name": rec.camera_name,
+        "pose_convention": "camera-to-world, OpenCV axes (x right, y down, z forward)",
+        "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5)",
+        "created_unix_s": time.time(),
+        "source_file": str(rec_path),
+        "source_sha256": file_sha256(rec_path),
+        "settings": cfg.model_dump_json(),
+        "versions": json.dumps(
+            {
+                "evhdr": _version(),
+                "numpy": np.__version__,
+                "h5py": h5py.__version__,
+                "dv_processing": dv_processing.__version__,
+            }
+        ),
+        "warnings": json.dumps(warnings),
+        "n_events_used": n_events,
+    }
+
+
+def _write(out: Path, s: Slices, cam: Camera, depth_range, attrs: dict) -> None:
+    """Write the file atomically (a hidden .partial beside it, renamed when complete)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial")
-    h, w = chan.shape
+    h, w = s.channel.shape
     chunk = (1, h, w)
     gz = dict(compression="gzip", compression_opts=4)
     with h5py.File(tmp, "w") as f:
-        f.attrs.update(
-            {
-                "format": "evhdr-dataset",
-                "format_version": FORMAT_VERSION,
-                "width": w,
-                "height": h,
-                "pixel_arrangement": rec.pixel_arrangement,
-                "theta": cfg.theta,
-                "camera_name": rec.camera_name,
-                "pose_convention": "camera-to-world, OpenCV axes (x right, y down, z forward)",
-                "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5)",
-                "created_unix_s": time.time(),
-                "source_file": str(rec_path),
-                "source_sha256": file_sha256(rec_path),
-                "settings": cfg.model_dump_json(),
-                "versions": json.dumps(
-                    {
-                        "evhdr": _version(),
-                        "numpy": np.__version__,
-                        "h5py": h5py.__version__,
-                        "dv_processing": dv_processing.__version__,
-                    }
-                ),
-                "warnings": json.dumps(warnings),
-                "n_events_used": n_events,
-            }
-        )
+        f.attrs.update({**attrs, "width": w, "height": h})
         f.create_dataset("scene/depth_range", data=np.asarray(depth_range, np.float64))
         f.create_dataset("intrinsics/K", data=cam.K)
         f["intrinsics"].attrs.update(
@@ -276,23 +269,23 @@ def _write(
                 "height": cam.height,
             }
         )
-        f.create_dataset("frames/rgb", data=frames, chunks=(1, h, w, 3), **gz)
-        f.create_dataset("frames/timestamp_us", data=starts)
-        f.create_dataset("frames/exposure_us", data=exps)
-        f.create_dataset("frames/recording_index", data=idx)
-        f.create_dataset("frames/c2w", data=c2w)
-        f.create_dataset("pixels/channel", data=chan)
-        f.create_dataset("pixels/valid", data=mask)
-        f.create_dataset("inter/pairs", data=pairs)
-        f.create_dataset("inter/interval_us", data=intervals)
+        f.create_dataset("frames/rgb", data=s.rgb, chunks=(1, h, w, 3), **gz)
+        f.create_dataset("frames/timestamp_us", data=s.timestamp_us)
+        f.create_dataset("frames/exposure_us", data=s.exposure_us)
+        f.create_dataset("frames/recording_index", data=s.recording_index)
+        f.create_dataset("frames/c2w", data=s.c2w)
+        f.create_dataset("pixels/channel", data=s.channel)
+        f.create_dataset("pixels/valid", data=s.valid)
+        f.create_dataset("inter/pairs", data=s.pairs)
+        f.create_dataset("inter/interval_us", data=s.interval_us)
         f.create_dataset(
             "inter/counts",
-            data=counts.astype(np.int16 if np.abs(counts).max(initial=0) < 32000 else np.int32),
-            chunks=chunk if len(counts) else None,
+            data=s.counts.astype(np.int16 if np.abs(s.counts).max(initial=0) < 32000 else np.int32),
+            chunks=chunk if len(s.counts) else None,
             **gz,
         )
-        f.create_dataset("intra/eexp", data=eexp, chunks=chunk, **gz)
-        f.create_dataset("intra/n_events", data=n_intra)
+        f.create_dataset("intra/eexp", data=s.eexp, chunks=chunk, **gz)
+        f.create_dataset("intra/n_events", data=s.n_intra)
     os.replace(tmp, out)
 
 

@@ -1,0 +1,98 @@
+"""`evhdr eval` against a fake run that renders the ground truth exactly: the similarity between
+the run's frame and the ground truth's is recovered and every figure is perfect."""
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from calibrate.poses import load_poses
+from capture.exr import read_exr
+from evhdr.config import TrainConfig
+from evhdr.evaluate import evaluate, to_json, to_markdown
+
+S, T = 2.5, np.array([1.0, -2.0, 0.5])
+ROT = Rotation.from_rotvec([0.3, -0.5, 0.9]).as_matrix()
+
+
+class ExactRun:
+    """Poses in a frame related to the ground truth's by gt = S ROT x + T; renders, LDR views
+    and CRF taken from the ground truth itself."""
+
+    def __init__(self, gt_dir):
+        tr = json.loads((gt_dir / "transforms.json").read_text())
+        gt = load_poses(gt_dir / "transforms.json")
+        c2w = np.array(gt.c2w, dtype=np.float64)
+        run = np.tile(np.eye(4), (len(c2w), 1, 1))
+        run[:, :3, :3] = ROT.T @ c2w[:, :3, :3]
+        run[:, :3, 3] = ((c2w[:, :3, 3] - T) @ ROT) / S
+        self.files = [gt_dir / f["file_path"] for f in tr["frames"]]
+        self.table = np.loadtxt(gt_dir / "crf.csv", delimiter=",", skiprows=1)
+        img = read_exr(self.files[0])
+        self.data = SimpleNamespace(
+            timestamps_us=torch.tensor(gt.timestamps_us),
+            c2w=torch.from_numpy(run),
+            n_frames=len(run),
+            width=img.shape[1],
+            height=img.shape[0],
+            K=torch.eye(3),
+            exposure_s=torch.full((len(run),), 0.01),
+        )
+        self.cfg = TrainConfig(holdout_every=2)
+        self.rendered = 0
+
+    def render(self, K, c2w, width, height):
+        d = (self.data.c2w[:, :3, 3] - c2w[:3, 3].double()).norm(dim=-1)
+        k = int(d.argmin())
+        assert float(d[k]) < 1e-4, "evaluate asked for a pose the run does not have"
+        self.rendered += 1
+        return read_exr(self.files[k])
+
+    def _crf(self, x):
+        return np.stack(
+            [np.interp(x[..., c], self.table[:, 0], self.table[:, 1 + c]) for c in range(3)], -1
+        )
+
+    def ldr(self, radiance, exposure_s):
+        return self._crf(np.log(np.maximum(radiance, 1e-12) * exposure_s))
+
+    def crf_curve(self, ln_exposure):
+        return self._crf(np.repeat(np.asarray(ln_exposure)[:, None], 3, -1))
+
+
+def test_eval_recovers_a_known_similarity_and_perfect_figures(tiny_dataset):
+    run = ExactRun(tiny_dataset["gt"])
+    res = evaluate(run, tiny_dataset["gt"], views="test")
+    a = res["alignment"]
+    print(f"recovered scale {a['scale']:.6f} (true {S}), rot err {a['rot_err_deg_max']:.2e} deg")
+    assert abs(a["scale"] - S) < 1e-6 * S
+    assert a["rot_err_deg_max"] < 1e-4 and a["pos_err_frac_max"] < 1e-6
+    assert run.rendered == len(res["views"]) == run.data.n_frames // 2
+    m = res["mean"]
+    assert res["scale"] == 1.0
+    assert m["hdr_psnr"] == math.inf and m["hdr_psnr_raw"] == math.inf
+    assert m["hdr_ssim"] == 1.0 and m["hdr_ssim_raw"] == 1.0
+    assert m["ldr_psnr"] == math.inf and m["ldr_ssim"] == 1.0
+    assert len([k for k in m if k.startswith("ldr_psnr_")]) == 3  # dt/4, dt, 4 dt
+    assert m["crf_rms"] < 1e-9
+    back = json.loads(to_json(res))  # strict JSON: inf written as a string
+    assert back["mean"]["hdr_psnr"] == "inf"
+    assert "inf" in to_markdown(res)
+
+
+def test_eval_sees_a_wrong_render(tiny_dataset):
+    """The same fake, 10% too bright in one channel: the figures drop (the test can fail)."""
+    run = ExactRun(tiny_dataset["gt"])
+    exact = run.render
+
+    def tinted(*a):
+        img = exact(*a).copy()
+        img[..., 0] *= 1.1
+        return img
+
+    run.render = tinted
+    m = evaluate(run, tiny_dataset["gt"], views="test")["mean"]
+    assert 20 < m["hdr_psnr"] < 60 and m["ldr_psnr"] < 60
