@@ -10,7 +10,7 @@ from pathlib import Path
 import typer
 from pydantic import ValidationError
 
-from capture.errors import EvhdrError, user_errors
+from capture.errors import EvhdrError, first_validation_error, user_errors
 
 
 class Device(str, Enum):
@@ -128,6 +128,4 @@ def devices_cmd() -> None:
 
 
 def _first_error(exc: ValidationError) -> str:
-    e = exc.errors()[0]
-    loc = ".".join(str(p) for p in e["loc"])
-    return f"setting {loc}: {e['msg']}."
+    return f"setting {first_validation_error(exc)}."

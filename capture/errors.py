@@ -21,3 +21,10 @@ def user_errors(fn):
             raise typer.Exit(1) from None
 
     return wrapper
+
+
+def first_validation_error(exc) -> str:
+    """A pydantic ValidationError as 'field.path: what is allowed' (its first error)."""
+    e = exc.errors()[0]
+    where = ".".join(str(p) for p in e["loc"]) or "value"
+    return f"{where}: {e['msg']}"

@@ -49,6 +49,8 @@ def render_cmd(
     from capture.units import parse_duration_us
     from evhdr.export import load_run, render_views
 
+    if views not in ("train", "test", "path"):
+        raise EvhdrError(f"--views {views!r}: choose train, test or path.")
     if not 0 < scale <= 4:
         raise EvhdrError(f"--scale {scale}: use a value in (0, 4].")
     exps = [parse_duration_us(e, "exposure") * 1e-6 for e in exposure]
@@ -70,6 +72,10 @@ def eval_cmd(
 
     if views not in ("test", "train", "all"):
         raise EvhdrError(f"--views {views!r}: choose test, train or all.")
+    if not (gt / "transforms.json").exists():
+        raise EvhdrError(
+            f"{gt}: no transforms.json; ground truth needs the format of docs/ground-truth.md."
+        )
     res = evaluate(load_run(run), gt, views)
     if json_out:
         json_out.write_text(to_json(res))

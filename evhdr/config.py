@@ -8,7 +8,7 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from capture.errors import EvhdrError
+from capture.errors import EvhdrError, first_validation_error
 
 
 class TrainConfig(BaseModel):
@@ -115,6 +115,4 @@ def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
     try:
         return TrainConfig(**data)
     except ValidationError as exc:
-        e = exc.errors()[0]
-        where = ".".join(str(p) for p in e["loc"])
-        raise EvhdrError(f"training setting {where}: {e['msg']}.") from None
+        raise EvhdrError(f"training setting {first_validation_error(exc)}.") from None

@@ -10,7 +10,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from capture.davis import CaptureSettings
-from capture.errors import EvhdrError
+from capture.errors import EvhdrError, first_validation_error
 from capture.sim.config import SimConfig
 from evhdr.config import TrainConfig
 from reconstruct.config import SliceConfig
@@ -121,7 +121,5 @@ def load_pipeline(path: str | Path, profile: str | None = None) -> PipelineConfi
     try:
         cfg = PipelineConfig(**data)
     except ValidationError as exc:
-        e = exc.errors()[0]
-        where = ".".join(str(p) for p in e["loc"])
-        raise EvhdrError(f"{path}: {where}: {e['msg']}.") from None
+        raise EvhdrError(f"{path}: {first_validation_error(exc)}.") from None
     return _resolve(cfg, path.parent.resolve())

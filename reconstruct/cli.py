@@ -28,7 +28,7 @@ def slice_cmd(
     """Slice events by frame timestamps and write the training dataset (HDF5)."""
     from pydantic import ValidationError
 
-    from capture.errors import EvhdrError
+    from capture.errors import EvhdrError, first_validation_error
     from capture.units import parse_duration_us
     from reconstruct.config import SliceConfig
     from reconstruct.dataset import build_dataset
@@ -37,8 +37,13 @@ def slice_cmd(
         steps = [int(s) for s in pair_steps.split(",") if s.strip()]
         dr = tuple(float(v) for v in depth_range.split(",")) if depth_range else None
         cfg = SliceConfig(theta=theta, pair_steps=steps, noise_filter=noise_filter, depth_range=dr)
-    except (ValueError, ValidationError) as exc:
-        raise EvhdrError(f"slice settings: {str(exc).splitlines()[0]}") from None
+    except ValidationError as exc:
+        raise EvhdrError(f"slice setting {first_validation_error(exc)}.") from None
+    except ValueError:
+        raise EvhdrError(
+            f"--pair-steps {pair_steps!r} / --depth-range {depth_range!r}: give integers like "
+            "1,2 and two numbers like 0.2,8."
+        ) from None
     offset = 0 if time_offset.strip() in ("0", "0us") else parse_duration_us(time_offset)
     res = build_dataset(recording, poses, out, camera, cfg, offset)
     typer.echo(

@@ -1,0 +1,52 @@
+"""`evhdr train / render / eval` on bad input: one line naming the thing and what to do."""
+
+import pytest
+from typer.testing import CliRunner
+
+from evhdr.cli import app
+
+
+def _run(*args):
+    res = CliRunner().invoke(app, list(map(str, args)))
+    assert res.exit_code == 1 and "Traceback" not in res.output, res.output
+    line = res.output.strip()
+    assert line.startswith("error:") and "\n" not in line, res.output
+    return line
+
+
+def test_train_on_a_missing_dataset(tmp_path):
+    line = _run("train", tmp_path / "none.h5", "--out", tmp_path / "run")
+    assert "none.h5" in line and "evhdr slice" in line
+    assert not (tmp_path / "run").exists()
+
+
+def test_train_on_a_file_that_is_not_a_dataset(tmp_path):
+    bad = tmp_path / "notes.h5"
+    bad.write_text("not hdf5")
+    line = _run("train", bad, "--out", tmp_path / "run")
+    assert "notes.h5" in line and "dataset" in line
+
+
+def test_train_config_with_a_wrong_key(tiny_dataset, tmp_path):
+    cfg = tmp_path / "train.yaml"
+    cfg.write_text("iters: 10\nlearning_rate: 0.1\n")
+    line = _run("train", tiny_dataset["path"], "--out", tmp_path / "run", "--config", cfg)
+    assert "learning_rate" in line
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_render_without_a_run(tmp_path):
+    line = _run("render", tmp_path, "--out", tmp_path / "r")
+    assert "no trained run" in line and "evhdr train" in line
+
+
+@pytest.mark.parametrize("views", ["novel", "all"])
+def test_render_with_unknown_views(tmp_path, views):
+    line = _run("render", tmp_path, "--out", tmp_path / "r", "--views", views)
+    assert repr(views) in line and "train, test or path" in line
+
+
+def test_eval_against_a_folder_that_is_not_ground_truth(tmp_path):
+    (tmp_path / "gt").mkdir()
+    line = _run("eval", tmp_path, "--gt", tmp_path / "gt")
+    assert "transforms.json" in line and "ground-truth.md" in line
