@@ -29,7 +29,16 @@ class SimConfig(BaseModel):
     fps: float = Field(25.0, gt=0, le=200, description="frame rate, frames per second")
     exposure_us: int | None = Field(None, gt=0, description="exposure; None = the preset's")
     alternate_exposure: float = Field(
-        1.0, gt=0, description="every odd frame's exposure is multiplied by this (HDR-NeRF input)"
+        1.0,
+        gt=0,
+        description="exposure multiplier of every other block of alternate_period frames "
+        "(HDR-NeRF-style input; 1 = one exposure)",
+    )
+    alternate_period: int = Field(
+        1,
+        ge=1,
+        description="frames per exposure block: 1 alternates every frame; 2 makes every other "
+        "frame (a training set that holds out odd frames) alternate too",
     )
     gain: float | None = Field(None, gt=0, description="sensor gain; None = the preset's")
     crf: Literal["gamma2.2", "gamma5", "smooth"] = Field("gamma2.2", description="response")

@@ -147,7 +147,8 @@ def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.nd
     starts, exps = [], []
     k = 0
     while True:
-        e = int(round(exposure_us * (cfg.alternate_exposure if k % 2 else 1.0)))
+        longer = (k // cfg.alternate_period) % 2 == 1
+        e = int(round(exposure_us * (cfg.alternate_exposure if longer else 1.0)))
         s = cfg.start_us + 1000 + int(round(k * period))
         if s + e > cfg.start_us + cfg.duration_s * 1e6:
             break

@@ -92,3 +92,16 @@ def test_blur_preset_frames_are_blurred():
     )
     print(f"blur / sharp gradient energy: {ratio:.2f}")
     assert ratio < 0.9
+
+
+def test_alternating_exposure_blocks():
+    """HDR-NeRF-style input: blocks of alternate_period frames alternate exposures, so with a
+    period of 2 the even frames (a training set holding out odd ones) alternate too."""
+    cfg = SimConfig(
+        width=32, height=24, duration_s=0.35, alternate_exposure=2.0, alternate_period=2
+    )
+    e = simulate(cfg).recording.frame_exposure_us
+    base = cfg.resolved()["exposure_us"]
+    assert len(e) >= 6
+    assert list(e[:6]) == [base, base, 2 * base, 2 * base, base, base]
+    assert set(e[::2][:3]) == {base, 2 * base}

@@ -1,0 +1,271 @@
+"""Benchmark suite (issue 8): the paper's three kinds of data, its baselines, our evaluation.
+
+    .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--write-docs]
+
+For each dataset (over-exposed, blur, under-exposed) of each built-in scene (desk, studio) the
+simulator records 35 frames; every other frame trains, the rest are novel views (the paper: 17
+training views of 35). Each method trains on the same data with the same wall-time budget, on
+the simulator's poses (so that the figures measure the reconstruction, not COLMAP):
+
+1. EvHDR-NeRF (ours, default training config);
+2. HDR-NeRF-style: frames only at two exposures (every other training frame at twice the
+   exposure, as the paper fed Huang et al.), learned CRF, no events;
+3. frames only at one exposure, learned CRF, no events (the ablation);
+4. events only (EventNeRF-style): no frames, no CRF; the level the events leave free is fixed
+   by the field's starting value (our stand-in for EventNeRF's fixed background value).
+
+Evaluation is `evhdr eval`'s (evhdr/evaluate.py): HDR-NeRF protocol after one global scale
+(and raw), LDR through the learned CRF at novel exposures (dt / 4 and 4 dt), CRF error. Two
+extra rows: the learned CRF on a gamma-1/5 recording, and the desk recorded at two exposures 4x
+apart (consistency). ``--write-docs`` writes docs/suite.json and the suite's section of
+docs/benchmarks.md from the results (nothing typed by hand).
+
+Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from capture.sim.config import SimConfig
+from capture.sim.record import record_simulation
+from evhdr.config import TrainConfig
+from evhdr.evaluate import evaluate, to_json
+from evhdr.export import load_run
+from evhdr.train import Trainer
+from reconstruct.config import SliceConfig
+from reconstruct.dataset import build_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+SIZES = {  # width, height, training minutes per method
+    "quick": (96, 72, 1.0),  # this 2-core CPU: the whole suite in well under 90 minutes
+    "full": (346, 260, 15.0),  # a GPU
+}
+SCENES = ("desk", "studio")
+DATASETS = ("over-exposed", "blur", "under-exposed")
+METHODS = {
+    "ours": ("EvHDR-NeRF (ours)", {}),
+    "hdrnerf": (
+        "HDR-NeRF-style (frames, 2 exposures)",
+        {"w_event": 0.0, "use_eexp": False},
+    ),
+    "frames": ("frames only (1 exposure)", {"w_event": 0.0, "use_eexp": False}),
+    "events": (
+        "events only",
+        {"w_frame": 0.0, "w_unit": 0.0, "use_eexp": False, "event_warmup": (0, 0)},
+    ),
+}
+PAPER = {  # EvHDR-NeRF's Tables 1 and 2 (PSNR, SSIM, LPIPS), on the paper's own data
+    ("ours", "input"): {
+        "over-exposed": (28.95, 0.9162, 0.0586),
+        "blur": (28.32, 0.9002, 0.0850),
+        "under-exposed": (28.01, 0.8831, 0.1615),
+    },
+    ("ours", "novel"): {
+        "over-exposed": (29.42, 0.9210, 0.0562),
+        "blur": (28.80, 0.9086, 0.0784),
+        "under-exposed": (27.75, 0.8763, 0.1642),
+    },
+    ("hdrnerf", "input"): {
+        "over-exposed": (24.15, 0.7800, 0.1599),
+        "blur": (15.73, 0.4472, 0.4816),
+        "under-exposed": (17.97, 0.5506, 0.4095),
+    },
+    ("hdrnerf", "novel"): {
+        "over-exposed": (24.03, 0.7718, 0.1639),
+        "blur": (16.07, 0.4555, 0.4914),
+        "under-exposed": (17.87, 0.7417, 0.1883),
+    },
+}
+
+
+def record(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
+    """35 frames of a simulated recording, sliced with the simulator's poses -> (dataset, gt)."""
+    cfg = SimConfig(width=w, height=h, **sim)
+    p = cfg.resolved()
+    longest = p["exposure_us"] * max(cfg.alternate_exposure, 1.0)
+    period = 1e6 / cfg.fps
+    cfg = cfg.model_copy(update={"duration_s": (2000 + 34 * period + longest) / 1e6})
+    folder.mkdir(parents=True, exist_ok=True)
+    _, gt = record_simulation(cfg, folder / "rec.aedat4")
+    build_dataset(
+        folder / "rec.aedat4",
+        gt / "transforms.json",
+        folder / "ds.h5",
+        cfg=SliceConfig(pair_steps=[1, 2]),
+    )
+    n = len(json.loads((gt / "transforms.json").read_text())["frames"])
+    assert n == 35, f"{n} frames recorded, 35 wanted"
+    return folder / "ds.h5", gt
+
+
+def train_eval(ds: Path, gt: Path, out: Path, minutes: float, method: str) -> dict:
+    kw = METHODS[method][1]
+    cfg = TrainConfig(holdout_every=2, iters=1_000_000, minutes=minutes, threads=2, **kw)
+    t = Trainer(ds, out, cfg)
+    t.fit(progress=False)
+    run = load_run(out)
+    dt = float(np.median(run.data.exposure_s.numpy()))
+    res = {"steps": t.step, "train_s": round(t.elapsed, 1)}
+    for views, tag in (("train", "in"), ("test", "nv")):
+        r = evaluate(run, gt, views, exposures_s=[dt / 4, dt * 4])
+        m = r["mean"]
+        res[f"{tag}_psnr"], res[f"{tag}_psnr_raw"] = m["hdr_psnr"], m["hdr_psnr_raw"]
+        res[f"{tag}_ssim"], res[f"{tag}_lpips"] = m["hdr_ssim"], m["hdr_lpips"]
+        if tag == "nv":
+            no_crf = cfg.w_frame == 0  # events only: the CRF was never trained
+            res["ldr_psnr"] = "n/a" if no_crf else m.get("ldr_psnr", "n/a")
+            res["crf_rms"] = "n/a" if no_crf else m.get("crf_rms", "n/a")
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", choices=sorted(SIZES), default="quick")
+    ap.add_argument("--minutes", type=float, default=None, help="override the per-method budget")
+    ap.add_argument("--write-docs", action="store_true")
+    args = ap.parse_args()
+    w, h, minutes = SIZES[args.size]
+    minutes = args.minutes or minutes
+    torch.set_num_threads(2)
+    t0 = time.monotonic()
+    rows, extra = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for scene in SCENES:
+            for preset in DATASETS:
+                base = dict(scene=scene, preset=preset)
+                for method in METHODS:
+                    sim = dict(base)
+                    if method == "hdrnerf":
+                        sim.update(alternate_exposure=2.0, alternate_period=2)
+                    key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
+                    folder = tmp / key
+                    if not (folder / "ds.h5").exists():
+                        record(folder, w, h, **sim)
+                    gt = folder / "rec_gt"
+                    r = train_eval(folder / "ds.h5", gt, tmp / f"{key}-{method}", minutes, method)
+                    rows.append({"scene": scene, "dataset": preset, "method": method, **r})
+                    print(json.dumps(rows[-1]), flush=True)
+        ds, gt = record(tmp / "gamma5", w, h, scene="desk", crf="gamma5")
+        extra["gamma5"] = train_eval(ds, gt, tmp / "gamma5-run", minutes, "ours")
+        e = SimConfig(preset="over-exposed").resolved()["exposure_us"]
+        ds, gt = record(tmp / "quarter", w, h, scene="desk", exposure_us=e // 4)
+        extra["quarter_exposure"] = train_eval(ds, gt, tmp / "quarter-run", minutes, "ours")
+        extra["quarter_exposure"]["exposure_us"] = e // 4
+        print(json.dumps(extra), flush=True)
+    wall = (time.monotonic() - t0) / 60
+    out = summarise(rows, extra, args.size, w, h, minutes, wall)
+    if args.write_docs:
+        (ROOT / "docs" / "suite.json").write_text(to_json(out))
+        write_docs(out)
+    ours = out["mean"]["ours"]["nv_psnr"]
+    hdrn = out["mean"]["hdrnerf"]["nv_psnr"]
+    print(
+        f"RESULT ours_nv_psnr={ours:.2f} hdrnerf_nv_psnr={hdrn:.2f} lead_db={ours - hdrn:.2f} "
+        f"crf_rms={out['mean']['ours']['crf_rms']:.4f} wall_min={wall:.1f}"
+    )
+
+
+def _mean(vals):
+    v = [x for x in vals if isinstance(x, float) and np.isfinite(x)]
+    return float(np.mean(v)) if v else "n/a"
+
+
+def summarise(rows, extra, size, w, h, minutes, wall) -> dict:
+    keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
+    table = {}
+    for d in DATASETS:
+        for m in METHODS:
+            sel = [r for r in rows if r["dataset"] == d and r["method"] == m]
+            table[f"{d}/{m}"] = {k: _mean([r[k] for r in sel]) for k in (*keys, "crf_rms")}
+    mean = {
+        m: {k: _mean([r[k] for r in rows if r["method"] == m]) for k in (*keys, "crf_rms")}
+        for m in METHODS
+    }
+    return {
+        "command": f"python bench/suite.py --size {size} --write-docs",
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
+        f"{'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'no GPU'}",
+        "size": {"name": size, "width": w, "height": h, "minutes_per_method": minutes},
+        "wall_min": round(wall, 1),
+        "rows": rows,
+        "table": table,
+        "mean": mean,
+        "extra": extra,
+    }
+
+
+def _f(v, digits=2):
+    return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
+    s = out["size"]
+    lines = [
+        "<!-- suite:begin (generated by bench/suite.py --write-docs; do not edit) -->",
+        f"Command: `{out['command']}`; machine: {out['machine']}; size `{s['name']}` "
+        f"({s['width']} x {s['height']}, 35 frames, 18 training / 17 novel views), "
+        f"{s['minutes_per_method']} min of training per method; whole suite {out['wall_min']} "
+        "min. Figures: mean over the scenes desk and studio; HDR = HDR-NeRF protocol after one "
+        "global scale (raw figures in docs/suite.json); LDR = novel views at dt/4 and 4 dt "
+        "through the learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
+        "",
+        "| dataset | method | input PSNR | input SSIM | input LPIPS | novel PSNR | novel SSIM | "
+        "novel LPIPS | LDR PSNR | CRF RMS |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for d in DATASETS:
+        for m, (name, _) in METHODS.items():
+            r = out["table"][f"{d}/{m}"]
+            p_in, p_nv = PAPER.get((m, "input"), {}).get(d), PAPER.get((m, "novel"), {}).get(d)
+            cite_in = f" [{p_in[0]:.2f}]" if p_in else ""
+            cite_nv = f" [{p_nv[0]:.2f}]" if p_nv else ""
+            lines.append(
+                f"| {d} | {name} | {_f(r['in_psnr'])}{cite_in} | {_f(r['in_ssim'], 3)} | "
+                f"{_f(r['in_lpips'], 3)} | {_f(r['nv_psnr'])}{cite_nv} | {_f(r['nv_ssim'], 3)} | "
+                f"{_f(r['nv_lpips'], 3)} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
+            )
+    lines += ["", "Against the issue's `full`-size targets (novel views, HDR PSNR):", ""]
+    for d, lead_target in zip(DATASETS, (5.0, 10.0, 10.0), strict=True):
+        t = {m: out["table"][f"{d}/{m}"] for m in METHODS}
+        ours = t["ours"]["nv_psnr"]
+        lead = ours - t["hdrnerf"]["nv_psnr"]
+        ahead = all(ours > t[m]["nv_psnr"] for m in ("frames", "events"))
+        lines.append(
+            f"- {d}: ours {_f(ours)} dB input {_f(t['ours']['in_psnr'])} dB (targets 29 / 30); "
+            f"lead over HDR-NeRF-style {lead:+.2f} dB (target +{lead_target:.0f}); ahead of "
+            f"frames-only and events-only: {'yes' if ahead else 'no'}."
+        )
+    g, q = out["extra"]["gamma5"], out["extra"]["quarter_exposure"]
+    over = [r for r in out["rows"] if r["scene"] == "desk" and r["dataset"] == "over-exposed"]
+    base = next(r for r in over if r["method"] == "ours")
+    lines += [
+        "",
+        f"CRF on a gamma-1/5 recording (desk, over-exposed): RMS {_f(g['crf_rms'], 4)} (target "
+        "0.02).",
+        f"Consistency (desk, over-exposed, ours): novel-view HDR PSNR {_f(base['nv_psnr'])} dB at "
+        f"the preset exposure, {_f(q['nv_psnr'])} dB at a quarter of it ({q['exposure_us']} us); "
+        f"difference {_f(abs(base['nv_psnr'] - q['nv_psnr']))} dB (target: within 1 dB).",
+        "<!-- suite:end -->",
+    ]
+    text = doc.read_text()
+    a, b = "<!-- suite:begin", "<!-- suite:end -->"
+    block = "\n".join(lines)
+    if a in text:
+        text = text[: text.index(a)] + block + text[text.index(b) + len(b) :]
+    else:
+        text += "\n## Benchmark suite (`bench/suite.py`)\n\n" + block + "\n"
+    doc.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
