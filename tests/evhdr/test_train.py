@@ -139,3 +139,30 @@ def test_render_writes_exr_that_reads_back(full_run, tmp_path):
     assert (tmp_path / "r" / "crf.csv").exists() and (tmp_path / "r" / "crf.png").exists()
     path = render_views(run, tmp_path / "p", "path", scale=0.5)
     assert path["views"] == 60 and (tmp_path / "p" / "path.mp4").stat().st_size > 1000
+
+
+def test_lr_follows_the_budget_that_runs_out_first():
+    from evhdr.train import progress
+
+    steps_only = tiny_config(iters=100)
+    assert progress(steps_only, 50, 1e6) == 0.5  # no wall-time budget: steps alone
+    timed = tiny_config(iters=100, minutes=1.0)
+    assert progress(timed, 10, 30.0) == 0.5  # half the minute is gone
+    assert progress(timed, 80, 30.0) == 0.8
+    assert progress(timed, 10, 600.0) == 1.0
+
+
+def test_a_callbacks_time_is_not_training_time(tiny_dataset, tmp_path):
+    import time
+
+    def slow_probe(trainer):
+        time.sleep(0.4)
+
+    t = train(
+        tiny_dataset["path"],
+        tmp_path / "run",
+        tiny_config(iters=3),
+        progress=False,
+        callback=slow_probe,
+    )
+    assert t.step == 3 and t.elapsed < 1.2 - 0.1  # 3 probes slept 1.2 s
