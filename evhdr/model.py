@@ -43,7 +43,7 @@ class EvHDRModel(nn.Module):
         self, o: torch.Tensor, d: torch.Tensor, generator: torch.Generator | None = None
     ) -> dict[str, torch.Tensor]:
         """o, d [R, 3] -> radiance [R, 3] (linear HDR), log_radiance [R, 3], opacity [R],
-        depth [R]."""
+        depth [R], weights [R, S]."""
         lo, hi = self.aabb
         t0, t1 = ray_box(o, d, lo, hi)
         t0 = t0.clamp(min=self.near)
@@ -72,12 +72,12 @@ class EvHDRModel(nn.Module):
             w = None
         rad, w = composite(sigma, torch.exp(logr), delta, w=w)
         opacity = w[:, :-1].sum(-1)  # before the backdrop
-        self.last_sigma, self.last_weights = sigma, w.detach()
         return {
             "radiance": rad,
             "log_radiance": torch.log(rad + RADIANCE_EPS),
             "opacity": opacity,
             "depth": (w * t).sum(-1),
+            "weights": w,  # [R, S]
         }
 
     def _two_pass(

@@ -130,7 +130,7 @@ def test_two_pass_render_matches_the_full_render():
     out = model.render_rays(o, d)
     skipped = out["radiance"].detach()
     assert torch.allclose(skipped, full, atol=64 * 1e-4 * float(full.max()))
-    shown = (model.last_weights > 1e-4).float().mean()
+    shown = (out["weights"].detach() > 1e-4).float().mean()
     assert 0.05 < shown < 0.8  # samples were skipped
     out["radiance"].sum().backward()
     assert field.sigma_vm.planes[0].grad.abs().sum() > 0
