@@ -152,11 +152,13 @@ def test_lr_follows_the_budget_that_runs_out_first():
     assert progress(timed, 10, 600.0) == 1.0
 
 
-def test_a_callbacks_time_is_not_training_time(tiny_dataset, tmp_path):
-    import time
+def test_a_callbacks_time_is_not_training_time(tiny_dataset, tmp_path, monkeypatch):
+    """On a clock that only a slow callback moves (100 s per call), training time stays 0."""
+    clock = {"now": 0.0}
+    monkeypatch.setattr("evhdr.train.time.monotonic", lambda: clock["now"])
 
     def slow_probe(trainer):
-        time.sleep(0.4)
+        clock["now"] += 100.0
 
     t = train(
         tiny_dataset["path"],
@@ -165,4 +167,4 @@ def test_a_callbacks_time_is_not_training_time(tiny_dataset, tmp_path):
         progress=False,
         callback=slow_probe,
     )
-    assert t.step == 3 and t.elapsed < 1.2 - 0.1  # 3 probes slept 1.2 s
+    assert t.step == 3 and t.elapsed == 0.0  # counting the probes would give 300 s
