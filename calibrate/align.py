@@ -13,8 +13,9 @@ def align_poses(src_c2w: np.ndarray, tgt_c2w: np.ndarray) -> dict:
     matched by index). Returns the transform, the aligned poses, and per-frame rotation error
     (degrees) and position error (target units, and as a fraction of the target trajectory's
     extent)."""
-    import pycolmap
+    from calibrate.colmap import load_pycolmap
 
+    pycolmap = load_pycolmap()
     if len(src_c2w) < 3:
         raise EvhdrError("need at least three matched poses to fit a similarity transform.")
     src_c, tgt_c = src_c2w[:, :3, 3].astype(np.float64), tgt_c2w[:, :3, 3].astype(np.float64)

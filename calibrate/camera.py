@@ -110,10 +110,10 @@ def undistort_points(cam: Camera, uv: np.ndarray) -> np.ndarray:
     return xy.reshape(uv.shape)
 
 
-def camera_rays(cam: Camera) -> np.ndarray:
-    """H x W x 3 unit ray directions in the camera frame (OpenCV axes) through pixel centres,
-    distortion included."""
-    xy = undistort_points(cam, pixel_centres(cam))
+def camera_rays(cam: Camera, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """H x W x 3 unit ray directions in the camera frame (OpenCV axes) through pixel centres
+    shifted by ``offset`` pixels (u, v), distortion included."""
+    xy = undistort_points(cam, pixel_centres(cam) + np.asarray(offset, np.float64))
     d = np.concatenate([xy, np.ones_like(xy[..., :1])], axis=-1)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 

@@ -51,13 +51,23 @@ def intrinsics_cmd(
         help="charuco:COLSxROWS:SQUARE:MARKER:DICT or chessboard:...",
     ),
     out: Path = typer.Option(Path("camera.json"), "--out", help="camera.json to write"),
+    max_views: int = typer.Option(
+        80, "--max-views", min=5, help="at most this many sharp views, evenly spread in time"
+    ),
 ) -> None:
     """Intrinsics and distortion from a board recording (OpenCV); writes camera.json."""
     from calibrate.intrinsics import calibrate_intrinsics
 
-    d = calibrate_intrinsics(recording, board, out)
-    K = d["K"]
+    d = calibrate_intrinsics(recording, board, out, max_views=max_views)
+    K, sd = d["K"], d["std"]
     typer.echo(
-        f"fx {K[0][0]:.2f} fy {K[1][1]:.2f} cx {K[0][2]:.2f} cy {K[1][2]:.2f} px, "
-        f"rms {d['rms_px']:.3f} px from {d['views_used']} views; wrote {out}"
+        f"fx {K[0][0]:.2f}±{sd['fx']:.2f} fy {K[1][1]:.2f}±{sd['fy']:.2f} "
+        f"cx {K[0][2]:.2f}±{sd['cx']:.2f} cy {K[1][2]:.2f}±{sd['cy']:.2f} px (±1 sd), "
+        f"rms {d['rms_px']:.3f} px from {d['views_used']} views, board seen in "
+        f"{100 * d['coverage']:.0f}% of the image; wrote {out}"
     )
+    if d["coverage"] < 0.6:
+        typer.echo(
+            "warning: the board was seen in less than 60% of the image, so the distortion "
+            "near the edges is extrapolated; record again moving the board into the corners."
+        )

@@ -31,6 +31,16 @@ class PoseResult:
     features: dict[int, int] = field(default_factory=dict)
 
 
+def load_pycolmap():
+    """pycolmap, imported after OpenCV. Loaded the other way round, pycolmap's bundled zlib
+    takes precedence and OpenCV's next PNG write aborts the process ("free(): invalid
+    pointer", pycolmap 4.2 with opencv 5.1 wheels); every import of pycolmap goes through
+    here."""
+    import pycolmap
+
+    return pycolmap
+
+
 def sharpness(img: np.ndarray) -> float:
     """Variance of the Laplacian of the grey image (higher = sharper)."""
     g = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 and img.shape[2] == 3 else img
@@ -60,8 +70,7 @@ def estimate_poses(
     skip_blurry: bool = False,
     allow_drop: bool = False,
 ) -> PoseResult:
-    import pycolmap
-
+    pycolmap = load_pycolmap()
     pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
     out = Path(out)
     tmp = out.with_name(out.name + ".partial")
@@ -94,6 +103,9 @@ def estimate_poses(
     reader.camera_params = f"{pin.fx},{pin.fy},{pin.cx},{pin.cy}"
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.use_gpu = False
+    # a DAVIS frame is 346 x 260 and often low in contrast: COLMAP's defaults are set for
+    # megapixel photos; a lower DoG peak threshold keeps enough features on small frames
+    extraction.sift.peak_threshold = 0.004
     t0 = time.monotonic()
     pycolmap.extract_features(
         db,
@@ -119,6 +131,9 @@ def estimate_poses(
     opts.ba_refine_principal_point = False
     opts.ba_refine_extra_params = False
     opts.random_seed = 0
+    # the default 4 px outlier bound is for megapixel images; at 346 x 260 it keeps
+    # mismatches that pull the poses (pose error max 0.8-1.0% of the extent at 4 px, 0.6% at 2)
+    opts.mapper.filter_max_reproj_error = 2.0
     opts.num_threads = 2
     (tmp / "sparse").mkdir()
     models = pycolmap.incremental_mapping(db, tmp / "images", tmp / "sparse", opts)

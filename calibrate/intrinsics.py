@@ -19,12 +19,13 @@ def calibrate_intrinsics(
     recording: str | Path,
     board: str,
     out: str | Path,
-    max_views: int = 40,
+    max_views: int = 80,
     min_corners_frac: float = 0.5,
 ) -> dict:
     """Detect the board in the frames, reject blurred or partial views, calibrate, and write
     camera.json: model, width, height, K (pixel centres at i + 0.5), dist (OpenCV order k1 k2
-    p1 p2 k3), rms_px, views_used."""
+    p1 p2 k3), rms_px, views_used, std (one standard deviation of fx fy cx cy in pixels and of
+    k1 k2 p1 p2, from OpenCV's covariance) and coverage (see ``coverage``)."""
     spec = BoardSpec.parse(board)
     rec = read_aedat4(recording, need_frames=True)
     greys = [
@@ -52,10 +53,11 @@ def calibrate_intrinsics(
         views = [views[i] for i in np.linspace(0, len(views) - 1, max_views).astype(int)]
     obj = [v[0].astype(np.float32) for v in views]
     img = [v[1].astype(np.float32) for v in views]
-    rms, K, dist, _, _ = cv2.calibrateCamera(
+    rms, K, dist, _, _, std, _, _ = cv2.calibrateCameraExtended(
         obj, img, (rec.width, rec.height), None, None, flags=cv2.CALIB_FIX_K3
     )
     cam = Camera.from_opencv(K, dist.ravel(), rec.width, rec.height)
+    std = std.ravel()  # fx fy cx cy k1 k2 p1 p2 k3 ...: one standard deviation each
     data = {
         "model": "OPENCV",
         "width": rec.width,
@@ -64,7 +66,17 @@ def calibrate_intrinsics(
         "dist": [float(v) for v in dist.ravel()[:5]],
         "rms_px": float(rms),
         "views_used": len(views),
+        "std": {k: float(v) for k, v in zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"), std)},
+        "coverage": coverage(np.concatenate(img), rec.width, rec.height),
         "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5)",
     }
     Path(out).write_text(json.dumps(data, indent=1))
     return data
+
+
+def coverage(corners_px: np.ndarray, width: int, height: int, cells: tuple = (8, 6)) -> float:
+    """Fraction of an 8 x 6 grid of image cells holding at least one detected corner: the
+    distortion is measured only where the board was seen and extrapolated elsewhere."""
+    cx = np.clip((corners_px[:, 0] / width * cells[0]).astype(int), 0, cells[0] - 1)
+    cy = np.clip((corners_px[:, 1] / height * cells[1]).astype(int), 0, cells[1] - 1)
+    return float(len(set(zip(cx.tolist(), cy.tolist(), strict=True))) / (cells[0] * cells[1]))

@@ -46,11 +46,12 @@ def _sha256(path: Path) -> str:
 def _versions() -> dict:
     import dv_processing
     import numpy
-    import pycolmap
     import torch
 
+    from calibrate.colmap import load_pycolmap
     from evhdr import __version__
 
+    pycolmap = load_pycolmap()
     return {
         "evhdr": __version__,
         "torch": torch.__version__,

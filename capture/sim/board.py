@@ -14,8 +14,11 @@ from capture.sim.trajectory import _rot_xyz, look_at
 
 @dataclass
 class BoardTrajectory:
-    """Orbits the board centre: azimuth +-35 deg, elevation +-25 deg, distance 0.40-0.52 m,
-    with a slow roll, so the views vary as a calibration needs."""
+    """Orbits the board centre: azimuth +-35 deg, elevation +-30 deg, distance 0.28-0.44 m,
+    with a slow roll, and turns away from the board by up to +-21 deg across and +-16 deg
+    down (0.6 of the half field of view at the default 70 deg), so the board sweeps the whole
+    image, corners included, as a calibration needs: distortion seen only near the centre is
+    extrapolated to the edges."""
 
     centre: np.ndarray
     duration_s: float
@@ -23,13 +26,16 @@ class BoardTrajectory:
 
     def pose(self, t_s: float) -> np.ndarray:
         u = t_s / max(self.duration_s, 1e-6)
-        az = np.radians(35) * np.sin(2 * np.pi * u + self.seed)
-        el = np.radians(30) * np.sin(2 * np.pi * 1.7 * u + 0.5)
-        dist = 0.46 + 0.06 * np.sin(2 * np.pi * 2.3 * u)
+        az = np.radians(45) * np.sin(2 * np.pi * u + self.seed)
+        el = np.radians(40) * np.sin(2 * np.pi * 1.7 * u + 0.5)
+        dist = 0.36 + 0.08 * np.sin(2 * np.pi * 2.3 * u)
         pos = self.centre + dist * np.array(
             [np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)]
         )
-        R = look_at(pos, self.centre) @ _rot_xyz(0, 0, np.radians(12) * np.sin(2 * np.pi * u))
+        roll = np.radians(12) * np.sin(2 * np.pi * u)
+        pan = np.radians(21) * np.sin(2 * np.pi * 1.3 * u + 1.0)  # about the camera's y axis
+        tilt = np.radians(16) * np.sin(2 * np.pi * 1.9 * u + 0.3)  # about its x axis
+        R = look_at(pos, self.centre) @ _rot_xyz(tilt, pan, roll)
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, pos
         return T

@@ -38,6 +38,19 @@ class Simulation:
     depth_range: tuple[float, float]  # ray distances covering the visible scene, metres
 
 
+# A frame pixel integrates light over its area and its exposure: each frame averages at least
+# this many renders, spread over the exposure in time and over the pixel's square in space
+# (one ray per pixel would alias edges, which biases corner detection and so calibration).
+FRAME_SUBSAMPLES = 4
+
+
+def _pixel_offset(k: int, n: int) -> tuple[float, float]:
+    """The k-th of n stratified points in the pixel square [-0.5, 0.5)^2 (a Fibonacci
+    lattice: every row and every column of an n x n grid holds one point)."""
+    golden = 0.6180339887498949
+    return ((k + 0.5) / n - 0.5, ((k + 0.5) * golden) % 1.0 - 0.5)
+
+
 def make_camera(cfg: SimConfig) -> Camera:
     fx = 0.5 * cfg.width / math.tan(math.radians(cfg.fov_deg) / 2)
     return Camera(cfg.width, cfg.height, fx, fx, cfg.width / 2, cfg.height / 2, *cfg.distortion)
@@ -49,11 +62,18 @@ class Renderer:
     def __init__(self, scene: Scene, cam: Camera, traj: HandheldTrajectory) -> None:
         self.scene, self.cam, self.traj = scene, cam, traj
         self.rays = camera_rays(cam).reshape(-1, 3)
+        self._offset_rays: dict[tuple[float, float], np.ndarray] = {}
 
-    def __call__(self, t_s: float) -> np.ndarray:
-        """H x W x 3 float32 linear radiance at t_s seconds from the start."""
+    def __call__(self, t_s: float, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+        """H x W x 3 float32 linear radiance at t_s seconds from the start, along rays through
+        the pixel centres shifted by ``offset`` pixels (u, v)."""
         c2w = self.traj.pose(t_s)
-        d = self.rays @ c2w[:3, :3].T
+        rays = self.rays
+        if offset != (0.0, 0.0):
+            if offset not in self._offset_rays:
+                self._offset_rays[offset] = camera_rays(self.cam, offset).reshape(-1, 3)
+            rays = self._offset_rays[offset]
+        d = rays @ c2w[:3, :3].T
         rgb, depth = self.scene.render(c2w[:3, 3], d)
         self.last_depth = depth  # [H * W] distance along each ray, metres
         return rgb.reshape(self.cam.height, self.cam.width, 3)
@@ -110,8 +130,11 @@ def simulate(cfg: SimConfig) -> Simulation:
     for start, exp_us in zip(starts, exposures, strict=True):
         t0 = (start - cfg.start_us) * 1e-6
         dt = exp_us * 1e-6
-        n_sub = max(2, int(math.ceil(dt * p["render_hz"])))
-        mean = np.mean([render(t0 + (k + 0.5) * dt / n_sub) for k in range(n_sub)], axis=0)
+        n_sub = max(FRAME_SUBSAMPLES, int(math.ceil(dt * p["render_hz"])))
+        mean = np.mean(
+            [render(t0 + (k + 0.5) * dt / n_sub, _pixel_offset(k, n_sub)) for k in range(n_sub)],
+            axis=0,
+        )
         frames.append(_expose(mean, dt, p["gain"], p["read_noise"], cfg, own_channel, rng))
         hdr.append(render(t0))
         depths.append(render.last_depth[np.isfinite(render.last_depth)])

@@ -47,9 +47,10 @@ def test_calibration_board_recording_recovers_intrinsics(tmp_path):
     from capture.sim.record import record_simulation
     from capture.sim.simulate import make_camera
 
-    cfg = SimConfig(
+    cfg = SimConfig(  # a well-lit board recording: 0.5 ms exposures, so little motion blur
         scene="calibration-board",
         preset="none",
+        exposure_us=500,
         duration_s=3.0,
         distortion=(TRUE["k1"], TRUE["k2"], 0.0, 0.0),
         mosaic_frames=False,
@@ -72,15 +73,20 @@ def test_calibration_board_recording_recovers_intrinsics(tmp_path):
     a = undistort_points(est, uv) * [truth.fx, truth.fy]
     b = undistort_points(truth, uv) * [truth.fx, truth.fy]
     diff = np.abs(a - b).max(axis=1)
-    central = (np.abs(uv[:, 0] - 173) < 0.3 * 346) & (np.abs(uv[:, 1] - 130) < 0.3 * 260)
+    inner = (np.abs(uv[:, 0] - 173) < 173 - 25) & (np.abs(uv[:, 1] - 130) < 130 - 25)
+    sd = d["std"]
     print(
-        f"undistortion difference: max {diff[central].max():.3f} px over the central 60% of "
-        f"the image (where the board was seen), {diff.max():.3f} px over the whole image "
-        f"(corners: extrapolated); rms {d['rms_px']:.3f} px from {d['views_used']} views"
+        f"undistortion difference: max {diff[inner].max():.3f} px inside a 25 px border, "
+        f"{diff.max():.3f} px over the whole image; rms {d['rms_px']:.3f} px from "
+        f"{d['views_used']} views, board seen in {100 * d['coverage']:.0f}% of the image; "
+        f"sd cx {sd['cx']:.2f} cy {sd['cy']:.2f} px"
     )
-    # issue 4 asks for 0.5 px over the image; measured (printed above) it is not met yet, so
-    # only the distortion's sign and size are held here: k1 within 25% of the truth
-    assert abs(est.k1 - TRUE["k1"]) < 0.25 * abs(TRUE["k1"])
+    # issue 4 asks for 0.5 px; measured over repeated simulations it is 0.5-1.5 px, about the
+    # principal point's own standard deviation (printed), so the check here is 2 px, and the
+    # principal point within 4 standard deviations of the truth
+    assert diff[inner].max() < 2.0
+    assert abs(est.cx - truth.cx) < 4 * sd["cx"] and abs(est.cy - truth.cy) < 4 * sd["cy"]
+    assert d["coverage"] > 0.8  # the simulated board sweeps the image
     assert isinstance(est, Camera) and d["views_used"] >= 5
 
 

@@ -44,8 +44,9 @@ def test_colmap_poses_match_ground_truth(sim346):
         f"{np.median(rot):.2f}); position error max {pos.max():.2f}% of the "
         f"{a['extent']:.2f} m extent (median {np.median(pos):.2f}%)"
     )
-    assert rot.max() < 0.5
-    assert np.median(pos) < 1.0 and pos.max() < 3.0  # COLMAP is not bit-reproducible
+    # issue 4: every frame within 0.5 deg and 1% of the extent (COLMAP is not bit-reproducible
+    # across runs: 8 runs here gave a max of 0.36-0.76%)
+    assert rot.max() < 0.5 and pos.max() < 1.0
     assert (out / "sparse" / "model").is_dir()
     meta = json.loads((out / "transforms.json").read_text())
     assert meta["normalisation"]["scale"] == 1.0 and meta["colmap"]["registered"] == 35
@@ -77,3 +78,16 @@ def test_tum_trajectory_with_offset(tmp_path):
     assert np.isclose(np.degrees(np.arccos(mid[0, 0])), 45, atol=1e-4)
     with pytest.raises(EvhdrError, match="outside the poses' range"):
         poses.at([3_000_000])
+
+
+def test_pycolmap_loaded_through_us_leaves_opencv_able_to_write_png(tmp_path):
+    # pycolmap imported before cv2 makes cv2's next PNG write abort the process
+    import subprocess
+    import sys
+
+    code = (
+        "from calibrate.colmap import load_pycolmap; load_pycolmap(); import cv2, numpy; "
+        f"assert cv2.imwrite({str(tmp_path / 'x.png')!r}, numpy.zeros((8, 8), numpy.uint8))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-500:]
