@@ -14,6 +14,8 @@ from calibrate.colmap import sharpness
 from capture.aedat4 import read_aedat4
 from capture.errors import EvhdrError
 
+STD_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")  # OpenCV's order
+
 
 def calibrate_intrinsics(
     recording: str | Path,
@@ -66,7 +68,7 @@ def calibrate_intrinsics(
         "dist": [float(v) for v in dist.ravel()[:5]],
         "rms_px": float(rms),
         "views_used": len(views),
-        "std": {k: float(v) for k, v in zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"), std)},
+        "std": dict(zip(STD_NAMES, map(float, std[: len(STD_NAMES)]), strict=True)),
         "coverage": coverage(np.concatenate(img), rec.width, rec.height),
         "pixel_convention": "pixel (i, j) has its centre at (i + 0.5, j + 0.5)",
     }

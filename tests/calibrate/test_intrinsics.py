@@ -95,3 +95,14 @@ def test_no_board_in_view_is_a_clear_error(tiny_sim_path, tmp_path):
         app, ["calibrate", "intrinsics", str(tiny_sim_path), "--out", str(tmp_path / "c.json")]
     )
     assert res.exit_code == 1 and "was found fully in only 0" in res.output
+
+
+def test_coverage_counts_the_image_cells_holding_corners():
+    from calibrate.intrinsics import coverage
+
+    centre = np.array([[175.0, 132.0], [180.0, 140.0]])  # one cell
+    assert coverage(centre, 346, 260) == pytest.approx(1 / 48)
+    v, u = np.mgrid[0:260:20, 0:346:20]
+    everywhere = np.stack([u.ravel() + 1.0, v.ravel() + 1.0], -1)
+    assert coverage(everywhere, 346, 260) == 1.0
+    assert coverage(np.array([[345.9, 259.9]]), 346, 260) == pytest.approx(1 / 48)  # edge pixel
