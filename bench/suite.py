@@ -56,7 +56,6 @@ SCHEDULE = {
     "quick": {
         "event_warmup": (100, 200),
         "upsample_at": [60, 120, 180, 240],
-        "occupancy_from": 120,
         "occupancy_every": 100,
     },
     "full": {},

@@ -35,7 +35,14 @@ class TrainConfig(BaseModel):
     occupancy_res: int = Field(
         64, ge=0, description="empty-space grid resolution (at least 8); 0 = off"
     )
-    occupancy_from: int = Field(300, ge=0, description="first step that skips empty space")
+    occupancy_from: int | None = Field(
+        None,
+        ge=0,
+        description="first step that skips empty space; None = when L_e is fully in (the end "
+        "of event_warmup): in an over-exposed region only the events shape the geometry, and "
+        "space pruned before they arrive gets no gradient to grow back (measured at 173x130, "
+        "1250 steps: pruning from step 300 instead cost 1.2 dB on desk and 2.8 dB on studio)",
+    )
     occupancy_every: int = Field(200, ge=1, description="steps between grid updates")
     batch_pixels: int = Field(512, ge=1, description="event samples per step (2 rays each)")
     iters: int = Field(2000, ge=1, description="optimisation steps")
@@ -87,6 +94,10 @@ class TrainConfig(BaseModel):
         if 0 < v < 8:
             raise ValueError("use 0 (off) or a resolution of at least 8")
         return v
+
+    @property
+    def occupancy_start(self) -> int:
+        return self.occupancy_from if self.occupancy_from is not None else self.event_warmup[1]
 
     @property
     def lr_start(self) -> float:

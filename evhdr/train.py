@@ -189,8 +189,8 @@ class Trainer:
         g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
         if (
             cfg.occupancy_res
-            and self.step >= cfg.occupancy_from
-            and (self.step - cfg.occupancy_from) % cfg.occupancy_every == 0
+            and self.step >= cfg.occupancy_start
+            and (self.step - cfg.occupancy_start) % cfg.occupancy_every == 0
         ):
             m.update_grid(g)
         res = grid_resolution(cfg, self.step)

@@ -20,7 +20,6 @@ TINY = dict(
     n_samples=48,
     batch_pixels=256,
     occupancy_res=32,
-    occupancy_from=120,
     occupancy_every=100,
     iters=240,
     event_warmup=(60, 120),

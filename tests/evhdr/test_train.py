@@ -168,3 +168,18 @@ def test_a_callbacks_time_is_not_training_time(tiny_dataset, tmp_path, monkeypat
         callback=slow_probe,
     )
     assert t.step == 3 and t.elapsed == 0.0  # counting the probes would give 300 s
+
+
+def test_empty_space_is_skipped_only_once_the_events_are_in(tiny_dataset, tmp_path):
+    # space pruned before L_e arrives gets no gradient to grow back, and in an over-exposed
+    # region only the events shape the geometry
+    from evhdr.train import Trainer
+
+    cfg = tiny_config(iters=8, event_warmup=(2, 6), occupancy_every=1, upsample_at=[])
+    assert cfg.occupancy_start == 6 and tiny_config(occupancy_from=3).occupancy_start == 3
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    grid_on = []
+    for _ in range(8):
+        t.train_step()
+        grid_on.append(t.model.use_grid)
+    assert grid_on == [False] * 6 + [True] * 2
