@@ -94,7 +94,8 @@ def test_event_loss_uses_each_pixels_bayer_channel():
     channel = torch.tensor([0, 1])  # an R pixel saw no event, a G pixel saw one
     assert float(event_loss(li, lj, channel, counts, 0.3)) == pytest.approx(0.0, abs=1e-9)
     wrong = torch.tensor([1, 0])
-    assert float(event_loss(li, lj, wrong, counts, 0.3)) == pytest.approx(1.0)
+    # in log-radiance units: each pixel is off by one threshold, 0.3
+    assert float(event_loss(li, lj, wrong, counts, 0.3)) == pytest.approx(0.09)
 
 
 def test_hdr_metrics_scale_fit_and_identity():
