@@ -45,8 +45,8 @@ FRAME_SUBSAMPLES = 4
 
 
 def _pixel_offset(k: int, n: int) -> tuple[float, float]:
-    """The k-th of n stratified points in the pixel square [-0.5, 0.5)^2 (a Fibonacci
-    lattice: every row and every column of an n x n grid holds one point)."""
+    """The k-th of n points spread over the pixel square [-0.5, 0.5)^2 (a Fibonacci lattice:
+    one point in every 1/n strip across, spaced down by the golden ratio)."""
     golden = 0.6180339887498949
     return ((k + 0.5) / n - 0.5, ((k + 0.5) * golden) % 1.0 - 0.5)
 

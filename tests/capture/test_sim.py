@@ -105,3 +105,16 @@ def test_alternating_exposure_blocks():
     assert len(e) >= 6
     assert list(e[:6]) == [base, base, 2 * base, 2 * base, base, base]
     assert set(e[::2][:3]) == {base, 2 * base}
+
+
+def test_frame_renders_cover_the_pixel_square():
+    # one ray per pixel aliases edges (detected board corners were 0.45 px off, 0.15 with 4)
+    from capture.sim.simulate import FRAME_SUBSAMPLES, _pixel_offset
+
+    for n in (FRAME_SUBSAMPLES, 7, 18):
+        pts = np.array([_pixel_offset(k, n) for k in range(n)])
+        assert pts.min() >= -0.5 and pts.max() < 0.5
+        strips = np.floor((pts[:, 0] + 0.5) * n).astype(int)  # one point per 1/n strip across
+        assert sorted(strips.tolist()) == list(range(n))
+        quadrants = {(bool(u >= 0), bool(v >= 0)) for u, v in pts}
+        assert len(quadrants) == 4  # and every quarter of the pixel is sampled
