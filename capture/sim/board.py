@@ -14,7 +14,7 @@ from capture.sim.trajectory import _rot_xyz, look_at
 
 @dataclass
 class BoardTrajectory:
-    """Orbits the board centre: azimuth +-35 deg, elevation +-30 deg, distance 0.28-0.44 m,
+    """Orbits the board centre: azimuth +-45 deg, elevation +-40 deg, distance 0.28-0.44 m,
     with a slow roll, and turns away from the board by up to +-21 deg across and +-16 deg
     down (0.6 of the half field of view at the default 70 deg), so the board sweeps the whole
     image, corners included, as a calibration needs: distortion seen only near the centre is
