@@ -32,9 +32,9 @@ class PoseResult:
 
 
 def load_pycolmap():
-    """pycolmap, imported after OpenCV. Loaded the other way round, pycolmap's bundled zlib
-    takes precedence and OpenCV's next PNG write aborts the process ("free(): invalid
-    pointer", pycolmap 4.2 with opencv 5.1 wheels); every import of pycolmap goes through
+    """pycolmap, imported after OpenCV. Loaded the other way round, OpenCV's next PNG write
+    aborts the process ("free(): invalid pointer" inside zlib's deflateEnd, pycolmap 4.2.1 with
+    the opencv 5.1 wheels: likely two bundled zlibs); every import of pycolmap goes through
     here."""
     import pycolmap
 
@@ -132,7 +132,8 @@ def estimate_poses(
     opts.ba_refine_extra_params = False
     opts.random_seed = 0
     # the default 4 px outlier bound is for megapixel images; at 346 x 260 it keeps
-    # mismatches that pull the poses (pose error max 0.8-1.0% of the extent at 4 px, 0.6% at 2)
+    # mismatches that pull the poses (pose error max 0.80-1.02% of the extent at 4 px,
+    # 0.36-0.76% at 2, over repeated runs on the default simulated recording)
     opts.mapper.filter_max_reproj_error = 2.0
     opts.num_threads = 2
     (tmp / "sparse").mkdir()
