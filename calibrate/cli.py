@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from calibrate.board import DEFAULT_BOARD
 from capture.errors import user_errors
 
 calibrate_app = typer.Typer(help="Camera intrinsics and poses.", no_args_is_help=True)
@@ -46,7 +47,7 @@ def poses_cmd(
 def intrinsics_cmd(
     recording: Path = typer.Argument(..., help="a recording of the calibration board"),
     board: str = typer.Option(
-        "charuco:7x5:40mm:30mm:DICT_5X5_100",
+        DEFAULT_BOARD,
         "--board",
         help="charuco:COLSxROWS:SQUARE:MARKER:DICT or chessboard:...",
     ),
