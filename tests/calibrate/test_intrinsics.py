@@ -106,3 +106,31 @@ def test_coverage_counts_the_image_cells_holding_corners():
     everywhere = np.stack([u.ravel() + 1.0, v.ravel() + 1.0], -1)
     assert coverage(everywhere, 346, 260) == 1.0
     assert coverage(np.array([[345.9, 259.9]]), 346, 260) == pytest.approx(1 / 48)  # edge pixel
+
+
+def test_too_few_views_is_refused_by_the_cli(tiny_sim_path, tmp_path):
+    res = CliRunner().invoke(
+        app,
+        ["calibrate", "intrinsics", str(tiny_sim_path), "--max-views", "3", "--out", "c.json"],
+    )
+    text = " ".join(res.output.replace("│", " ").split())  # the error box wraps its text
+    assert res.exit_code == 2 and "max-views" in text and "greater than or equal to 5" in text
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_low_coverage_warns(tiny_sim_path, tmp_path, monkeypatch):
+    fake = {
+        "K": [[250.0, 0, 173.0], [0, 250.0, 130.0], [0, 0, 1]],
+        "std": dict.fromkeys(("fx", "fy", "cx", "cy"), 0.5),
+        "rms_px": 0.2,
+        "views_used": 12,
+        "coverage": 0.3,
+    }
+    monkeypatch.setattr("calibrate.intrinsics.calibrate_intrinsics", lambda *a, **k: fake)
+    out = tmp_path / "c.json"
+    res = CliRunner().invoke(
+        app, ["calibrate", "intrinsics", str(tiny_sim_path), "--out", str(out)]
+    )
+    assert res.exit_code == 0, res.output
+    assert "board seen in 30% of the image" in res.output
+    assert "warning: the board was seen in less than 60% of the image" in res.output
