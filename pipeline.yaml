@@ -24,7 +24,7 @@ poses:
   kind: colmap         # colmap | file
   frames: 35
 slice:
-  pair_steps: [1, 2]   # 2: pairs that skip the held-out frames
+  pair_steps: [1, 2, 4, 8, 16]   # even steps join training frames when every other is held out
 train:
   field: tensorf
   minutes: 8

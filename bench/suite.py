@@ -41,7 +41,6 @@ from evhdr.config import TrainConfig
 from evhdr.evaluate import evaluate, to_json
 from evhdr.export import load_run
 from evhdr.train import Trainer
-from reconstruct.config import SliceConfig
 from reconstruct.dataset import build_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -111,7 +110,6 @@ def record(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
         folder / "rec.aedat4",
         gt / "transforms.json",
         folder / "ds.h5",
-        cfg=SliceConfig(pair_steps=[1, 2]),
     )
     n = len(json.loads((gt / "transforms.json").read_text())["frames"])
     assert n == 35, f"{n} frames recorded, 35 wanted"

@@ -26,7 +26,6 @@ from evhdr.export import render_image
 from evhdr.metrics import fit_scale, hdr_metrics
 from evhdr.rays import pixel_rays
 from evhdr.train import Trainer
-from reconstruct.config import SliceConfig
 from reconstruct.dataset import build_dataset
 
 
@@ -36,7 +35,6 @@ def make_data(folder: Path, w: int, h: int) -> tuple[Path, np.ndarray]:
         folder / "rec.aedat4",
         gt / "transforms.json",
         folder / "ds.h5",
-        cfg=SliceConfig(pair_steps=[1, 2]),
     )
     tr = json.loads((gt / "transforms.json").read_text())
     return folder / "ds.h5", np.stack([read_exr(gt / f["file_path"]) for f in tr["frames"]])

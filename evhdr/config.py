@@ -75,6 +75,7 @@ class TrainConfig(BaseModel):
     )
     w_frame: float = Field(1.0, ge=0, description="weight of L_c (paper lambda_c)")
     w_unit: float = Field(0.5, ge=0, description="weight of L_u (paper lambda_u)")
+    w_dist: float = Field(0.0, ge=0, description="weight of Mip-NeRF 360's distortion loss")
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
     crf_monotone: bool = Field(True, description="monotone CRF parameterisation")

@@ -43,7 +43,7 @@ class EvHDRModel(nn.Module):
         self, o: torch.Tensor, d: torch.Tensor, generator: torch.Generator | None = None
     ) -> dict[str, torch.Tensor]:
         """o, d [R, 3] -> radiance [R, 3] (linear HDR), log_radiance [R, 3], opacity [R],
-        depth [R], weights [R, S]."""
+        depth [R], weights [R, S], s [R, S] (sample positions along the ray, 0 to 1)."""
         lo, hi = self.aabb
         t0, t1 = ray_box(o, d, lo, hi)
         t0 = t0.clamp(min=self.near)
@@ -78,6 +78,7 @@ class EvHDRModel(nn.Module):
             "opacity": opacity,
             "depth": (w * t).sum(-1),
             "weights": w,  # [R, S]
+            "s": (t - t0[:, None]) / (t1 - t0)[:, None],  # [R, S] in [0, 1] along the ray
         }
 
     def _two_pass(

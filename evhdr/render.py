@@ -57,6 +57,19 @@ def composite(
     return (w[..., None] * radiance).sum(1), w
 
 
+def distortion_loss(w: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """Mip-NeRF 360's distortion loss, mean over rays: weights w [R, S] at sample positions s
+    [R, S] normalised to [0, 1] along each ray (S equal bins). Small when a ray's weight sits
+    in one compact interval (a surface), large when it is spread (fog, floaters):
+    sum_ij w_i w_j |s_i - s_j| + (1/3) sum_i w_i^2 / S, the double sum in O(S) with prefix
+    sums."""
+    cw = torch.cumsum(w, -1) - w  # weight before each sample
+    cws = torch.cumsum(w * s, -1) - w * s
+    pair = 2 * (w * (s * cw - cws)).sum(-1)
+    own = (w * w).sum(-1) / (3 * w.shape[-1])
+    return (pair + own).mean()
+
+
 def composite_reference(sigma, radiance, delta):
     """Slow, obviously correct twin of composite: loops over rays and samples."""
     R, S = sigma.shape

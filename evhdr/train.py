@@ -22,6 +22,7 @@ from evhdr.data import TrainData, frustum_aabb, load_dataset
 from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
 from evhdr.model import EvHDRModel, build_field
 from evhdr.rays import pixel_rays
+from evhdr.render import distortion_loss
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -144,7 +145,8 @@ class Trainer:
         if not keep:
             raise EvhdrError(
                 f"{dataset}: no inter-frame pair joins two training frames; slice "
-                "with --pair-steps 1,2 when holding out every other frame."
+                "with even --pair-steps (the default 1,2,4,8,16) when holding out every "
+                "other frame."
             )
         self.pair_ids = torch.tensor(keep)
         self.pixels = torch.nonzero(self.data.valid.reshape(-1))[:, 0]
@@ -208,6 +210,8 @@ class Trainer:
         l_c = frame_loss(pred, b.target.to(dev))
         l_u = unit_exposure_loss(m.crf)
         loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
+        if cfg.w_dist > 0:
+            loss = loss + cfg.w_dist * distortion_loss(out["weights"], out["s"])
         if cfg.w_tv > 0 and hasattr(m.field, "tv_loss"):
             loss = loss + cfg.w_tv * m.field.tv_loss()
         if cfg.w_l1 > 0 and hasattr(m.field, "l1_loss"):

@@ -20,7 +20,9 @@ def slice_cmd(
     out: Path = typer.Option(..., "--out", help="the dataset .h5 to write"),
     camera: Path | None = typer.Option(None, "--camera", help="camera.json (else from poses)"),
     theta: float = typer.Option(0.3, help="contrast threshold for E_exp"),
-    pair_steps: str = typer.Option("1", help="comma-separated frame steps of inter-frame pairs"),
+    pair_steps: str = typer.Option(
+        "1,2,4,8,16", help="comma-separated frame steps of inter-frame pairs"
+    ),
     noise_filter: str = typer.Option("none", help="none, refractory or background-activity"),
     time_offset: str = typer.Option("0us", help="added to TUM pose times"),
     depth_range: str | None = typer.Option(None, help="NEAR,FAR ray distances (pose units)"),

@@ -9,7 +9,7 @@ from evhdr.crf import CRF, monotonicity
 from evhdr.losses import event_loss, unit_exposure_loss
 from evhdr.metrics import fit_scale, hdr_metrics
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
-from evhdr.render import composite, composite_reference
+from evhdr.render import composite, composite_reference, distortion_loss
 
 
 def _K(w=8, h=6, f=5.0):
@@ -136,3 +136,17 @@ def test_two_pass_render_matches_the_full_render():
     out["radiance"].sum().backward()
     assert field.sigma_vm.planes[0].grad.abs().sum() > 0
     assert field.app_vm.planes[0].grad.abs().sum() > 0
+
+
+def test_distortion_loss_matches_the_double_sum_and_punishes_spread_weights():
+    g = torch.Generator().manual_seed(0)
+    w = torch.rand(4, 9, generator=g)
+    s = torch.sort(torch.rand(4, 9, generator=g)).values
+    pairs = sum(w[:, i] * w[:, j] * (s[:, i] - s[:, j]).abs() for i in range(9) for j in range(9))
+    ref = (pairs + (w * w).sum(-1) / (3 * 9)).mean()
+    assert torch.allclose(distortion_loss(w, s), ref, atol=1e-6)
+    # the same total weight in one sample (a surface) costs less than spread along the ray
+    s = torch.linspace(0, 1, 9).expand(1, 9)
+    surface = torch.zeros(1, 9).index_fill(1, torch.tensor([4]), 1.0)
+    fog = torch.full((1, 9), 1 / 9)
+    assert distortion_loss(surface, s) < 0.2 * distortion_loss(fog, s)

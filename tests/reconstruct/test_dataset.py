@@ -67,6 +67,35 @@ def test_counts_times_theta_match_ground_truth(dataset, small_sim):
     assert np.mean(corrs) > 0.9 and np.mean(errs) < 0.15
 
 
+def test_long_windows_carry_a_bright_edges_whole_step(small_sim, tmp_path):
+    """The default pairs reach 16 frames: a pixel the emitter's edge swept over in that time gets
+    the edge's whole log step in its count, and many more pixels get one than between
+    neighbouring frames (where only the one or two pixels the edge crossed do)."""
+    sim = small_sim["sim"]
+    out = tmp_path / "long.h5"
+    build_dataset(small_sim["path"], small_sim["gt"] / "transforms.json", out)
+    with h5py.File(out) as f:
+        counts, pairs, chan = f["inter/counts"][:], f["inter/pairs"][:], f["pixels/channel"][:]
+    assert sorted(set((pairs[:, 1] - pairs[:, 0]).tolist())) == [1, 2, 4, 8, 16]
+    rows, cols = np.indices(chan.shape)
+    big, ratio = {}, {}
+    for k in (1, 16):
+        sel = np.nonzero(pairs[:, 1] - pairs[:, 0] == k)[0]
+        d = np.stack(
+            [
+                np.log(sim.hdr[pairs[p, 1]][rows, cols, chan] + LOG_EPS)
+                - np.log(sim.hdr[pairs[p, 0]][rows, cols, chan] + LOG_EPS)
+                for p in sel
+            ]
+        )
+        jump = np.abs(d) > 2.0  # the emitter (about 3 log units above the wall) came or went
+        big[k] = jump.mean()
+        ratio[k] = float(np.median(0.3 * counts[sel][jump] / d[jump]))
+    print(f"pixels with a step > 2 log units: {big}; median theta * count / step: {ratio}")
+    assert big[16] > 3 * big[1]
+    assert 0.8 < ratio[16] < 1.1
+
+
 def test_eexp_explains_blur(tmp_path):
     cfg = SimConfig(width=96, height=72, duration_s=0.4, preset="blur", seed=4, noise_rate_hz=0.0)
     sim, gt = record_simulation(cfg, tmp_path / "blur.aedat4")
