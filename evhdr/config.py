@@ -75,7 +75,16 @@ class TrainConfig(BaseModel):
     )
     w_frame: float = Field(1.0, ge=0, description="weight of L_c (paper lambda_c)")
     w_unit: float = Field(0.5, ge=0, description="weight of L_u (paper lambda_u)")
-    w_dist: float = Field(0.0, ge=0, description="weight of Mip-NeRF 360's distortion loss")
+    w_dist: float = Field(
+        1e-3,
+        ge=0,
+        description="weight of Mip-NeRF 360's distortion loss (compact weights along each ray: "
+        "no fog, no floaters). Where the frames are saturated only the events shape the "
+        "geometry, and without it the field put the bright wall in front of where it is. "
+        "Measured at 173x130, 1500 steps, two seeds (pairs 1,2,4,8,16): desk 23.1 / 23.4 -> "
+        "26.8 / 25.4 dB, studio 28.9 / 26.7 -> 28.0 / 27.1 dB; 3e-3 was worse on both, 1e-2 "
+        "broke the run",
+    )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
     crf_monotone: bool = Field(True, description="monotone CRF parameterisation")

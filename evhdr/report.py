@@ -58,13 +58,19 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
             pairs = f["inter/pairs"][:]
             sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
             intra = f["intra/n_events"][:]
+        steps = pairs[:, 1] - pairs[:, 0]
+        short = steps == steps.min()  # the longer windows overlap these: one row per window
         rows = "".join(
             f"<tr><td>{a}&rarr;{b}</td><td>{s}</td></tr>"
-            for (a, b), s in zip(pairs, sums, strict=True)
+            for (a, b), s, k in zip(pairs, sums, short, strict=True)
+            if k
         )
         parts.append(
             "<h2>Events per window</h2><p>intra-exposure events per frame: "
-            f"median {int(np.median(intra))}, max {int(intra.max())}</p>"
+            f"median {int(np.median(intra))}, max {int(intra.max())}; "
+            f"{len(pairs)} inter-frame pairs of steps "
+            f"{', '.join(str(int(k)) for k in sorted(set(steps.tolist())))} frames, "
+            f"the {int(short.sum())} shortest below</p>"
             f"<table><tr><th>pair</th><th>sum |count|</th></tr>{rows}</table>"
         )
     parts += _views(run_dir)
