@@ -70,7 +70,15 @@ METHODS = {
     "frames": ("frames only (1 exposure)", {"w_event": 0.0, "use_eexp": False}),
     "events": (
         "events only",
-        {"w_frame": 0.0, "w_unit": 0.0, "use_eexp": False, "event_warmup": (0, 0)},
+        # no empty-space skipping: events alone build a diffuse field that the grid's density
+        # threshold prunes (desk, 173x130, 400 steps: 13.28 dB without the grid, 10.19 with)
+        {
+            "w_frame": 0.0,
+            "w_unit": 0.0,
+            "use_eexp": False,
+            "event_warmup": (0, 0),
+            "occupancy_res": 0,
+        },
     ),
 }
 PAPER = {  # EvHDR-NeRF's Tables 1 and 2 (PSNR, SSIM, LPIPS), on the paper's own data

@@ -39,8 +39,9 @@ class TrainConfig(BaseModel):
         None,
         ge=0,
         description="first step that skips empty space; None = when L_e is fully in (the end "
-        "of event_warmup): in an over-exposed region only the events shape the geometry, and "
-        "space pruned before they arrive gets no gradient to grow back (measured at 173x130, "
+        "of event_warmup, and not before occupancy_every): in an over-exposed region only the "
+        "events shape the geometry, and space pruned before they arrive gets no gradient to "
+        "grow back (measured at 173x130, "
         "1250 steps: pruning from step 300 instead cost 1.2 dB on desk and 2.8 dB on studio)",
     )
     occupancy_every: int = Field(200, ge=1, description="steps between grid updates")
@@ -107,7 +108,12 @@ class TrainConfig(BaseModel):
 
     @property
     def occupancy_start(self) -> int:
-        return self.occupancy_from if self.occupancy_from is not None else self.event_warmup[1]
+        """First step that skips empty space: occupancy_from, or the end of event_warmup but
+        not before one occupancy period (an untrained field is near empty everywhere, and a
+        grid taken from it at step 0 pruned every cell: the events-only run rendered nothing)."""
+        if self.occupancy_from is not None:
+            return self.occupancy_from
+        return max(self.event_warmup[1], self.occupancy_every)
 
     @property
     def lr_start(self) -> float:

@@ -183,3 +183,15 @@ def test_empty_space_is_skipped_only_once_the_events_are_in(tiny_dataset, tmp_pa
         t.train_step()
         grid_on.append(t.model.use_grid)
     assert grid_on == [False] * 6 + [True] * 2
+
+
+def test_events_from_the_start_do_not_prune_the_untrained_field(tiny_dataset, tmp_path):
+    # events-only (L_e from step 0): a grid taken at step 0 pruned every cell of the near-empty
+    # initial field, and the run rendered nothing from then on
+    from evhdr.train import Trainer
+
+    cfg = tiny_config(iters=130, event_warmup=(0, 0), w_frame=0.0, w_unit=0.0, occupancy_every=100)
+    assert cfg.occupancy_start == 100
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    t.fit(progress=False)
+    assert t.model.use_grid and t.model.grid.occupied.float().mean() > 0.01
