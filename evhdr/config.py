@@ -109,8 +109,9 @@ class TrainConfig(BaseModel):
     @property
     def occupancy_start(self) -> int:
         """First step that skips empty space: occupancy_from, or the end of event_warmup but
-        not before one occupancy period (an untrained field is near empty everywhere, and a
-        grid taken from it at step 0 pruned every cell: the events-only run rendered nothing)."""
+        not before one occupancy period (an untrained field is near empty everywhere: with L_e
+        from step 0, a grid taken at step 0 left the events-only run at 173x130 rendering zero
+        radiance where the emitter is)."""
         if self.occupancy_from is not None:
             return self.occupancy_from
         return max(self.event_warmup[1], self.occupancy_every)
