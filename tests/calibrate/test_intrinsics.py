@@ -5,7 +5,7 @@ import pytest
 from typer.testing import CliRunner
 
 from calibrate.board import BoardSpec
-from calibrate.camera import Camera, load_camera, undistort_points
+from calibrate.camera import Camera, load_camera, project, undistort_points
 from capture.errors import EvhdrError
 from evhdr.cli import app
 
@@ -70,24 +70,37 @@ def test_calibration_board_recording_recovers_intrinsics(tmp_path):
         assert rel < 0.01
     v, u = np.mgrid[0:260:13, 0:346:13].astype(float)
     uv = np.stack([u + 0.5, v + 0.5], -1).reshape(-1, 2)
+    inner = (np.abs(uv[:, 0] - 173) < 173 - 25) & (np.abs(uv[:, 1] - 130) < 130 - 25)
+    # the distortion: the pixel that undistorting (cv2.undistort, each calibration's own K in
+    # and out) reads for each output pixel, ours against the truth's
+    img_diff = np.abs(_undistort_source(est, uv) - _undistort_source(truth, uv)).max(axis=1)
+    # the rays: ours against the truth's directions, in the truth's pixels (K's error included)
     a = undistort_points(est, uv) * [truth.fx, truth.fy]
     b = undistort_points(truth, uv) * [truth.fx, truth.fy]
-    diff = np.abs(a - b).max(axis=1)
-    inner = (np.abs(uv[:, 0] - 173) < 173 - 25) & (np.abs(uv[:, 1] - 130) < 130 - 25)
+    ray_diff = np.abs(a - b).max(axis=1)
     sd = d["std"]
     print(
-        f"undistortion difference: max {diff[inner].max():.3f} px inside a 25 px border, "
-        f"{diff.max():.3f} px over the whole image; rms {d['rms_px']:.3f} px from "
-        f"{d['views_used']} views, board seen in {100 * d['coverage']:.0f}% of the image; "
-        f"sd cx {sd['cx']:.2f} cy {sd['cy']:.2f} px"
+        f"undistorted image: max {img_diff[inner].max():.3f} px inside a 25 px border, "
+        f"{img_diff.max():.3f} px over the whole image; ray directions: max "
+        f"{ray_diff[inner].max():.3f} px inside, {ray_diff.max():.3f} px over the whole image; "
+        f"rms {d['rms_px']:.3f} px from {d['views_used']} views, board seen in "
+        f"{100 * d['coverage']:.0f}% of the image; sd cx {sd['cx']:.2f} cy {sd['cy']:.2f} px"
     )
-    # issue 4 asks for 0.5 px; measured over repeated simulations it is 0.5-1.5 px, about the
-    # principal point's own standard deviation (printed), so the check here is 2 px, and the
-    # principal point within 4 standard deviations of the truth
-    assert diff[inner].max() < 2.0
+    # issue 4: distortion that undistorts to within 0.5 px (seeds 0-3 of this recording gave
+    # 0.24 / 0.10 / 0.13 / 0.38 px inside the border). The rays also carry the principal
+    # point's error (0.6-1.3 px over those seeds, about its standard deviation, printed), so
+    # that is checked as the principal point within 4 standard deviations of the truth
+    assert img_diff[inner].max() < 0.5
     assert abs(est.cx - truth.cx) < 4 * sd["cx"] and abs(est.cy - truth.cy) < 4 * sd["cy"]
     assert d["coverage"] > 0.8  # the simulated board sweeps the image
     assert isinstance(est, Camera) and d["views_used"] >= 5
+
+
+def _undistort_source(cam: Camera, uv: np.ndarray) -> np.ndarray:
+    """The distorted pixel [N, 2] that undistorting with ``cam`` (its own K for the output)
+    reads for each output pixel ``uv`` (centre convention)."""
+    xy = np.stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy], -1)
+    return project(cam, np.concatenate([xy, np.ones_like(xy[:, :1])], -1))
 
 
 def test_no_board_in_view_is_a_clear_error(tiny_sim_path, tmp_path):
