@@ -1,11 +1,12 @@
 """Training benchmark: HDR PSNR (HDR-NeRF protocol, scale-fitted) against wall time on the
 default simulated scene (over-exposed preset), for the fast field and the paper's MLP field.
 
-    .venv/bin/python bench/training.py [--minutes-173 5] [--minutes-346 15] [--minutes-mlp 5]
+    .venv/bin/python bench/training.py [--minutes-173 5] [--minutes-346 15] [--minutes-mlp 60]
 
 Ends with: RESULT hdr_psnr_5min_173=... hdr_psnr_15min_346=... speedup_vs_mlp=... peak_mib=...
 (speedup: the MLP's time to its best PSNR divided by the fast field's time to that PSNR, both
-trained side by side in this run on the 173 x 130 data)."""
+trained side by side in this run on the 173 x 130 data; the MLP gets an hour, as in five minutes
+it barely leaves its start, and the fast field is probed every 4 s in its first minute)."""
 
 from __future__ import annotations
 
@@ -41,11 +42,20 @@ def make_data(folder: Path, w: int, h: int) -> tuple[Path, np.ndarray]:
 
 
 class Probe:
-    """HDR PSNR on a fixed pixel subset of a few training views, every ``every_s`` seconds of
-    training time (a callback's own time is not counted as training by ``Trainer.fit``)."""
+    """HDR PSNR on a fixed pixel subset of a few training views, every ``fine_s`` seconds of
+    training time up to ``fine_until_s``, then every ``every_s`` (a callback's own time is not
+    counted as training by ``Trainer.fit``). The fine start bounds the time to a low PSNR."""
 
-    def __init__(self, gt: np.ndarray, every_s: float, n_px: int = 4000) -> None:
+    def __init__(
+        self,
+        gt: np.ndarray,
+        every_s: float,
+        n_px: int = 4000,
+        fine_s: float | None = None,
+        fine_until_s: float = 60.0,
+    ) -> None:
         self.gt, self.every = gt, every_s
+        self.fine, self.fine_until = fine_s or every_s, fine_until_s
         rng = np.random.default_rng(0)
         self.views = np.linspace(0, len(gt) - 1, 5).astype(int)
         self.px = rng.integers(0, gt.shape[1] * gt.shape[2], n_px)
@@ -56,7 +66,8 @@ class Probe:
         if t.elapsed < self._next:
             return
         self.curve.append((t.elapsed, self.measure(t)))
-        self._next = t.elapsed + self.every
+        step = self.fine if t.elapsed < self.fine_until else self.every
+        self._next = t.elapsed + step
 
     @torch.no_grad()
     def measure(self, t: Trainer) -> float:
@@ -71,11 +82,19 @@ class Probe:
         return hdr_metrics(p, g, with_ssim=False)["hdr_psnr"]
 
 
-def run(ds: Path, gt: np.ndarray, out: Path, minutes: float, field: str, every_s: float):
+def run(
+    ds: Path,
+    gt: np.ndarray,
+    out: Path,
+    minutes: float,
+    field: str,
+    every_s: float,
+    fine_s: float | None = None,
+):
     # the budget is the wall time: the lr decays over it (iters only caps the steps)
     cfg = TrainConfig(field=field, iters=1_000_000, minutes=minutes, threads=2)
     t = Trainer(ds, out, cfg)
-    probe = Probe(gt, every_s)
+    probe = Probe(gt, every_s, fine_s=fine_s)
     t.fit(progress=False, callback=probe)
     probe.curve.append((t.elapsed, probe.measure(t)))
     views = probe.views
@@ -103,19 +122,19 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes-173", type=float, default=5.0)
     ap.add_argument("--minutes-346", type=float, default=15.0)
-    ap.add_argument("--minutes-mlp", type=float, default=5.0)
+    ap.add_argument("--minutes-mlp", type=float, default=60.0)
     args = ap.parse_args()
     torch.set_num_threads(2)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "s").mkdir()
         ds, gt = make_data(tmp / "s", 173, 130)
-        fast_curve, fast_173, steps = run(ds, gt, tmp / "fast", args.minutes_173, "tensorf", 20)
+        fast_curve, fast_173, steps = run(ds, gt, tmp / "fast", args.minutes_173, "tensorf", 20, 4)
         print(
             f"fast field 173x130: {fast_173:.2f} dB (full views) after {steps} steps; "
             f"curve {[(round(a), round(b, 2)) for a, b in fast_curve]}"
         )
-        mlp_curve, mlp_173, msteps = run(ds, gt, tmp / "mlp", args.minutes_mlp, "mlp", 30)
+        mlp_curve, mlp_173, msteps = run(ds, gt, tmp / "mlp", args.minutes_mlp, "mlp", 120, 30)
         print(
             f"MLP field 173x130: {mlp_173:.2f} dB after {msteps} steps; "
             f"curve {[(round(a), round(b, 2)) for a, b in mlp_curve]}"
@@ -123,9 +142,11 @@ def main() -> None:
         best_mlp = max(p for _, p in mlp_curve)
         t_mlp, t_fast = time_to(mlp_curve, best_mlp), time_to(fast_curve, best_mlp)
         speedup = (t_mlp / max(t_fast, 1e-3)) if t_fast is not None else float("nan")
+        below = [(round(a, 1), round(b, 2)) for a, b in fast_curve if t_fast and a < t_fast]
         print(
             f"MLP best {best_mlp:.2f} dB at {t_mlp:.0f} s; fast field there at "
-            f"{t_fast if t_fast is None else round(t_fast, 1)} s"
+            f"{t_fast if t_fast is None else round(t_fast, 1)} s (its probe before: "
+            f"{below[-1] if below else None})"
         )
         (tmp / "l").mkdir()
         ds_l, gt_l = make_data(tmp / "l", 346, 260)
