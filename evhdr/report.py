@@ -59,18 +59,22 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
             sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
             intra = f["intra/n_events"][:]
         steps = pairs[:, 1] - pairs[:, 0]
-        short = steps == steps.min()  # the longer windows overlap these: one row per window
+        # the longer windows overlap the shortest: one row per window (none for one frame)
+        short = steps == steps.min() if len(steps) else np.zeros(0, bool)
         rows = "".join(
             f"<tr><td>{a}&rarr;{b}</td><td>{s}</td></tr>"
             for (a, b), s, k in zip(pairs, sums, short, strict=True)
             if k
         )
+        if len(pairs):
+            ks = ", ".join(str(int(k)) for k in sorted(set(steps.tolist())))
+            windows = f"{len(pairs)} inter-frame pairs of steps {ks} frames, the "
+            windows += f"{int(short.sum())} shortest below"
+        else:
+            windows = "0 inter-frame pairs (a single frame has no window between frames)"
         parts.append(
             "<h2>Events per window</h2><p>intra-exposure events per frame: "
-            f"median {int(np.median(intra))}, max {int(intra.max())}; "
-            f"{len(pairs)} inter-frame pairs of steps "
-            f"{', '.join(str(int(k)) for k in sorted(set(steps.tolist())))} frames, "
-            f"the {int(short.sum())} shortest below</p>"
+            f"median {int(np.median(intra))}, max {int(intra.max())}; {windows}</p>"
             f"<table><tr><th>pair</th><th>sum |count|</th></tr>{rows}</table>"
         )
     parts += _views(run_dir)

@@ -157,3 +157,19 @@ def test_wrong_key_names_the_field(tmp_path):
     assert res.exit_code == 1 and "source.sim.width" in res.output
     res = CliRunner().invoke(app, ["run", str(bad), "--profile", "nope"])
     assert res.exit_code == 1 and "Traceback" not in res.output
+
+
+def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
+    """One frame: no inter-frame window at all; the report says so instead of failing."""
+    import h5py
+
+    from evhdr.report import write_report
+
+    (tmp_path / "slice").mkdir()
+    with h5py.File(tmp_path / "slice" / "dataset.h5", "w") as f:
+        f["inter/counts"] = np.zeros((0, 4, 6), np.int32)
+        f["inter/pairs"] = np.zeros((0, 2), np.int64)
+        f["intra/n_events"] = np.array([7])
+    (tmp_path / "report").mkdir()
+    html = write_report(tmp_path, tmp_path / "report").read_text()
+    assert "0 inter-frame pairs" in html and "median 7" in html
