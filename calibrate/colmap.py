@@ -103,6 +103,9 @@ def estimate_poses(
     reader.camera_params = f"{pin.fx},{pin.fy},{pin.cx},{pin.cy}"
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.use_gpu = False
+    # one thread: with several (extraction or matching) the poses varied from run to run, by
+    # up to 0.01 in the transforms' entries; with one, two runs match bit for bit (2 s more)
+    extraction.num_threads = 1
     # a DAVIS frame is 346 x 260 and often low in contrast: COLMAP's defaults are set for
     # megapixel photos; a lower DoG peak threshold keeps enough features on small frames
     extraction.sift.peak_threshold = 0.004
@@ -119,6 +122,7 @@ def estimate_poses(
     t0 = time.monotonic()
     matching = pycolmap.FeatureMatchingOptions()
     matching.use_gpu = False
+    matching.num_threads = 1  # one thread, as extraction: the same poses run after run
     if len(idx) <= 60:
         pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
     else:

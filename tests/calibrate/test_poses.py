@@ -44,12 +44,36 @@ def test_colmap_poses_match_ground_truth(sim346):
         f"{np.median(rot):.2f}); position error max {pos.max():.2f}% of the "
         f"{a['extent']:.2f} m extent (median {np.median(pos):.2f}%)"
     )
-    # issue 4: every frame within 0.5 deg and 1% of the extent (COLMAP is not bit-reproducible
-    # across runs: 8 runs here gave a max of 0.36-0.76%)
+    # issue 4: every frame within 0.5 deg and 1% of the extent (before extraction and matching
+    # ran on one thread, COLMAP varied from run to run: 8 runs here gave a max of 0.36-0.76%)
     assert rot.max() < 0.5 and pos.max() < 1.0
     assert (out / "sparse" / "model").is_dir()
     meta = json.loads((out / "transforms.json").read_text())
     assert meta["normalisation"]["scale"] == 1.0 and meta["colmap"]["registered"] == 35
+
+
+def test_colmap_poses_are_the_same_run_after_run(sim346):
+    """Two runs on one recording give the same poses, bit for bit (with several threads for
+    feature extraction and matching they moved by up to 0.01 between runs)."""
+    outs = []
+    for k in (1, 2):
+        res = CliRunner().invoke(
+            app,
+            [
+                "calibrate",
+                "poses",
+                str(sim346 / "rec.aedat4"),
+                "--camera",
+                str(sim346 / "rec_gt" / "transforms.json"),
+                "--frames",
+                "20",
+                "--out",
+                str(sim346 / f"again{k}"),
+            ],
+        )
+        assert res.exit_code == 0, res.output
+        outs.append(load_poses(sim346 / f"again{k}" / "transforms.json").c2w)
+    assert np.array_equal(outs[0], outs[1])
 
 
 def test_align_recovers_a_known_similarity():
