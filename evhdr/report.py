@@ -60,7 +60,7 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
             intra = f["intra/n_events"][:]
         steps = pairs[:, 1] - pairs[:, 0]
         # the longer windows overlap the shortest: one row per window (none for one frame)
-        short = steps == steps.min() if len(steps) else np.zeros(0, bool)
+        short = steps == (steps.min() if len(steps) else 0)
         rows = "".join(
             f"<tr><td>{a}&rarr;{b}</td><td>{s}</td></tr>"
             for (a, b), s, k in zip(pairs, sums, short, strict=True)

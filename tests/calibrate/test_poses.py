@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,21 +20,17 @@ def sim346(tmp_path_factory):
     return folder
 
 
+def _poses_cli(sim: Path, out: Path, *extra: str) -> None:
+    """`evhdr calibrate poses` on the simulated recording, with its true camera."""
+    camera = str(sim / "rec_gt" / "transforms.json")
+    args = ["calibrate", "poses", str(sim / "rec.aedat4"), "--camera", camera, "--out", str(out)]
+    res = CliRunner().invoke(app, [*args, *extra])
+    assert res.exit_code == 0, res.output
+
+
 def test_colmap_poses_match_ground_truth(sim346):
     out = sim346 / "poses"
-    res = CliRunner().invoke(
-        app,
-        [
-            "calibrate",
-            "poses",
-            str(sim346 / "rec.aedat4"),
-            "--camera",
-            str(sim346 / "rec_gt" / "transforms.json"),
-            "--out",
-            str(out),
-        ],
-    )
-    assert res.exit_code == 0, res.output
+    _poses_cli(sim346, out)
     est, gt = load_poses(out / "transforms.json"), load_poses(sim346 / "rec_gt/transforms.json")
     assert len(est.timestamps_us) == 35 and est.depth_range is not None
     index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
@@ -57,21 +54,7 @@ def test_colmap_poses_are_the_same_run_after_run(sim346):
     feature extraction and matching they moved by up to 0.01 between runs)."""
     outs = []
     for k in (1, 2):
-        res = CliRunner().invoke(
-            app,
-            [
-                "calibrate",
-                "poses",
-                str(sim346 / "rec.aedat4"),
-                "--camera",
-                str(sim346 / "rec_gt" / "transforms.json"),
-                "--frames",
-                "20",
-                "--out",
-                str(sim346 / f"again{k}"),
-            ],
-        )
-        assert res.exit_code == 0, res.output
+        _poses_cli(sim346, sim346 / f"again{k}", "--frames", "20")
         outs.append(load_poses(sim346 / f"again{k}" / "transforms.json").c2w)
     assert np.array_equal(outs[0], outs[1])
 
