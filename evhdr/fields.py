@@ -105,7 +105,7 @@ class TensorVMField(nn.Module):
         self.density_scale = 10.0
 
     def density(self, x: torch.Tensor) -> torch.Tensor:
-        """Density, 1 / world unit; starts near empty (softplus(-5) = 0.007) as in TensoRF."""
+        """Density, 1 / scene unit (evhdr/model.py); starts at softplus(-2) = 0.13."""
         return F.softplus(self.sigma_vm(x).sum(-1) * self.density_scale - 2.0)
 
     def radiance(self, x: torch.Tensor, d: torch.Tensor) -> torch.Tensor:

@@ -1,18 +1,31 @@
 """EvHDR-NeRF: the HDR field F rendered along rays, and the CRF G on top.
 
-World units are those of the poses. The field's box (``aabb``) and the depth range come from
-the dataset; points are normalised to [-1, 1]^3 before the field sees them."""
+World units are those of the poses, which are arbitrary (COLMAP's are whatever its
+reconstruction came out at). The field's box (``aabb``) and the depth range come from the
+dataset; points are normalised to [-1, 1]^3 before the field sees them, and densities are per
+*scene unit*, ``far / REFERENCE_FAR`` world units, so that a pose scale changes nothing: the same
+scene with its poses in metres or in COLMAP's units (22x larger on the default recording) trains
+and renders alike. Without it the density defaults, which were measured on the simulator's
+metre poses, meant a 22x more opaque start in COLMAP units, and the default pipeline came out
+6.5 dB below the same data on the simulator's poses."""
 
 from __future__ import annotations
 
 import torch
 from torch import nn
 
+from capture.errors import EvhdrError
 from evhdr.crf import CRF
 from evhdr.fields import MLPField, TensorVMField
 from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples, weights
 
 RADIANCE_EPS = 1e-6  # floor inside ln R (radiance units)
+# far bound of the built-in scenes (metres, about 4.6 for both): one scene unit is this fraction
+# of a scene's far bound, so the density defaults keep the meaning they were measured with
+REFERENCE_FAR = 4.6
+# what a checkpoint's weights mean; a checkpoint of another format is refused, not misread
+# (1: densities per world unit; 2: per scene unit)
+MODEL_FORMAT = 2
 
 
 class EvHDRModel(nn.Module):
@@ -31,6 +44,7 @@ class EvHDRModel(nn.Module):
         self.crf = crf or CRF()
         self.register_buffer("aabb", aabb.float())  # [2, 3] world
         self.near, self.far, self.n_samples = near, far, n_samples
+        self.unit = far / REFERENCE_FAR  # world units per scene unit (densities are per scene unit)
         self.grid = OccupancyGrid(occupancy_res)
         self.use_grid = False
         self.weight_threshold = 1e-4  # samples weighing less get no radiance evaluation
@@ -50,8 +64,9 @@ class EvHDRModel(nn.Module):
         t1 = torch.minimum(t1, torch.full_like(t1, self.far))
         t1 = torch.maximum(t1, t0 + 1e-4)
         t = stratified_samples(t0, t1, self.n_samples, generator)  # [R, S]
-        # the last sample absorbs what is left: the far bound acts as an opaque backdrop
-        delta = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e10)], -1)
+        # sample lengths in scene units; the last sample absorbs what is left: the far bound
+        # acts as an opaque backdrop
+        delta = torch.cat([t[:, 1:] - t[:, :-1], torch.full_like(t[:, :1], 1e10)], -1) / self.unit
         x = self.normalise(o[:, None] + t[..., None] * d[:, None])  # [R, S, 3]
         R, S = t.shape
         keep = (
@@ -111,10 +126,20 @@ class EvHDRModel(nn.Module):
         return self.crf(x)
 
     def update_grid(self, generator: torch.Generator | None = None) -> float:
-        step = (self.far - self.near) / self.n_samples  # a sample's length, world units
+        step = (self.far - self.near) / self.n_samples / self.unit  # a sample, scene units
         frac = self.grid.update(self.field.density, step, generator=generator)
         self.use_grid = True
         return frac
+
+
+def check_format(state: dict, path) -> None:
+    """Refuse a checkpoint whose weights this version would misread."""
+    found = state.get("model_format", 1)
+    if found != MODEL_FORMAT:
+        raise EvhdrError(
+            f"{path}: trained by another version of evhdr (model format {found}; this one "
+            f"reads {MODEL_FORMAT}); train it again."
+        )
 
 
 def build_field(

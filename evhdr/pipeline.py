@@ -252,6 +252,8 @@ class Pipeline:
                 raise EvhdrError(f"unknown stage {s!r}; stages: {', '.join(STAGES)}.")
         a = STAGES.index(from_stage) if from_stage else 0
         b = STAGES.index(until) if until else len(STAGES) - 1
+        from evhdr.model import MODEL_FORMAT  # a stage trained by another format is redone
+
         c = self.cfg
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "pipeline.resolved.json").write_text(c.model_dump_json(indent=1))
@@ -273,7 +275,7 @@ class Pipeline:
             else None,
         )
         keys["slice"] = _key("slice", keys["poses"], c.slice.model_dump())
-        keys["train"] = _key("train", keys["slice"], c.train.model_dump())
+        keys["train"] = _key("train", keys["slice"], c.train.model_dump(), MODEL_FORMAT)
         keys["export"] = _key("export", keys["train"], c.export.model_dump())
         keys["evaluate"] = _key("evaluate", keys["train"], keys["record"], c.evaluate.model_dump())
         keys["report"] = _key("report", keys["export"], keys["evaluate"])

@@ -1,8 +1,9 @@
 """Volume rendering (the paper's Eq. 2) with stratified samples inside the field's box, and an
 occupancy grid that skips empty space (the field is evaluated only at occupied samples).
 
-Shapes: R rays, S samples per ray. Distances are in world units; points handed to the field are
-normalised to its box, [-1, 1]^3."""
+Shapes: R rays, S samples per ray. Densities and sample lengths share one length unit (the
+model's scene unit, evhdr/model.py); points handed to the field are normalised to its box,
+[-1, 1]^3."""
 
 from __future__ import annotations
 
@@ -37,8 +38,8 @@ def stratified_samples(
 
 
 def weights(sigma: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
-    """Eq. 2's sample weights T_k * alpha_k [R, S] from density sigma [R, S] (1/world unit) and
-    sample lengths delta [R, S] (world units)."""
+    """Eq. 2's sample weights T_k * alpha_k [R, S] from density sigma [R, S] (1/length unit) and
+    sample lengths delta [R, S] (the same length unit)."""
     alpha = 1.0 - torch.exp(-sigma * delta)
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1), -1)
     return alpha * trans[:, :-1]
@@ -50,8 +51,8 @@ def composite(
     delta: torch.Tensor,
     w: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Quadrature of Eq. 2: sigma [R, S] (1/world unit), radiance [R, S, 3] (linear), delta
-    [R, S] (world units) -> rendered radiance [R, 3] and weights [R, S] (pass ``w`` when the
+    """Quadrature of Eq. 2: sigma [R, S] (1/length unit), radiance [R, S, 3] (linear), delta
+    [R, S] (length units) -> rendered radiance [R, 3] and weights [R, S] (pass ``w`` when the
     weights are already computed from the same sigma and delta)."""
     w = weights(sigma, delta) if w is None else w
     return (w[..., None] * radiance).sum(1), w
@@ -103,7 +104,7 @@ class OccupancyGrid:
         chunk: int = 65536,
     ) -> float:
         """Re-evaluate every cell; returns the occupied fraction. ``step_size`` is a sample's
-        length in world units, so a sample's opacity is alpha = 1 - exp(-sigma * step)."""
+        length in the density's length unit, so its opacity is alpha = 1 - exp(-sigma * step)."""
         r = self.res
         idx = torch.stack(torch.meshgrid(*[torch.arange(r)] * 3, indexing="ij"), -1).reshape(-1, 3)
         occ = torch.zeros(r**3, dtype=torch.bool)

@@ -20,7 +20,7 @@ from evhdr.config import TrainConfig
 from evhdr.crf import CRF
 from evhdr.data import TrainData, frustum_aabb, load_dataset
 from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
-from evhdr.model import EvHDRModel, build_field
+from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field, check_format
 from evhdr.rays import pixel_rays
 from evhdr.render import distortion_loss
 
@@ -158,6 +158,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         state = {
             "model": self.model.state_dict(),
+            "model_format": MODEL_FORMAT,
             "opt": self.opt.state_dict(),
             "step": self.step,
             "elapsed": self.elapsed,
@@ -174,6 +175,7 @@ class Trainer:
 
     def load(self, path: Path) -> None:
         state = torch.load(path, map_location=self.device, weights_only=False)
+        check_format(state, path)
         res = grid_resolution(self.cfg, max(state["step"] - 1, 0))  # as of the last step taken
         if self.cfg.field == "tensorf" and res != self.model.field.res:
             self.model.field.upsample(res)

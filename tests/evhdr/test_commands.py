@@ -50,3 +50,20 @@ def test_eval_against_a_folder_that_is_not_ground_truth(tmp_path):
     (tmp_path / "gt").mkdir()
     line = _run("eval", tmp_path, "--gt", tmp_path / "gt")
     assert "transforms.json" in line and "ground-truth.md" in line
+
+
+def test_render_a_run_of_an_older_model_format(tiny_dataset, tmp_path):
+    """A checkpoint whose densities are per world unit (format 1) would render wrongly now."""
+    import torch
+
+    from evhdr.train import train
+    from tests.evhdr.conftest import tiny_config
+
+    out = tmp_path / "run"
+    train(tiny_dataset["path"], out, tiny_config(iters=2, upsample_at=[]), progress=False)
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    del state["model_format"]  # as format 1 wrote it
+    torch.save(state, out / "checkpoint.pt")
+    line = _run("render", out, "--out", tmp_path / "r")
+    assert "checkpoint.pt" in line and "model format 1" in line and "train it again" in line
+    assert not (tmp_path / "r").exists()
