@@ -63,7 +63,7 @@ def evaluate(
     K = data.K.clone()
     K[:2] *= scale
     w, h = int(round(data.width * scale)), int(round(data.height * scale))
-    preds, gts, names = [], [], []
+    preds, gts, names, dts = [], [], [], []
     for k in chosen:
         ts = int(data.timestamps_us[k])
         g = gt.c2w[index[ts]]
@@ -79,6 +79,7 @@ def evaluate(
         preds.append(img)
         gts.append(ref_img)
         names.append(ts)
+        dts.append(float(data.exposure_s[k]))
     global_scale = fit_scale(np.stack(preds), np.stack(gts))
     if exposures_s is None:
         dt = float(np.median(data.exposure_s.numpy()))
@@ -106,8 +107,11 @@ def evaluate(
             mean[k] = float(np.mean([v[k] for v in per_view if k in v]))
         if keys:  # over every view and exposure
             mean[kind] = float(np.mean([v[k] for v in per_view for k in keys if k in v]))
+    covered = covered_range(gts, dts)
     if table is not None:
-        mean["crf_rms"] = crf_error(run, table, global_scale)
+        err = crf_error(run, table, global_scale, covered)
+        if err is not None:
+            mean["crf_rms"] = err
     return {
         "views": per_view,
         "mean": mean,
@@ -121,6 +125,7 @@ def evaluate(
         },
         "set": views,
         "exposures_s": list(exposures_s),
+        "crf_range_ln_exposure": covered.tolist(),
         "ldr_reference": "files"
         if (gt_dir / "ldr").is_dir()
         else ("crf.csv" if table is not None else "none"),
@@ -157,12 +162,41 @@ def _gt_ldr(
     return np.stack([np.interp(x[..., c], table[:, 0], table[:, 1 + c]) for c in range(3)], -1)
 
 
-def crf_error(run: Run, table: np.ndarray, scale: float) -> float:
+def covered_range(gts: list[np.ndarray], exposures_s: list[float]) -> np.ndarray:
+    """The log exposures ln(R dt) the data covers, per channel [3, 2] (low, high): the 1st and
+    99th percentiles over the ground truth's pixels of the evaluated views, each at its own
+    frame's exposure (a stray pixel does not widen it; black pixels hold no exposure)."""
+    x = np.concatenate(
+        [
+            np.log(np.maximum(g, 1e-30) * dt).reshape(-1, 3)
+            for g, dt in zip(gts, exposures_s, strict=True)
+        ]
+    )
+    lit = np.concatenate([g.reshape(-1, 3) > 0 for g in gts])
+    return np.array(
+        [
+            np.percentile(x[lit[:, c], c], [1, 99]) if lit[:, c].any() else (np.nan, np.nan)
+            for c in range(3)
+        ]
+    )
+
+
+def crf_error(
+    run: Run, table: np.ndarray, scale: float, covered: np.ndarray | None = None
+) -> float | None:
     """RMS (LDR units) of the learned CRF against a ``ln_exposure,r,g,b`` table over the range
-    the table does not clip (0.02-0.98). The exposure-scale ambiguity is removed with the same
-    global scale s as the HDR figures: the run's G sees ln(R_run dt) = ln(R_gt dt) - ln s."""
+    the table does not clip (0.02-0.98) and, with ``covered`` [3, 2], over the log exposures
+    the data covers (the issue's measure: outside them the CRF is an extrapolation that no
+    pixel constrains; a gamma-1/5 table's unclipped range reaches e^-20). The exposure-scale
+    ambiguity is removed with the same global scale s as the HDR figures: the run's G sees
+    ln(R_run dt) = ln(R_gt dt) - ln s. None when no table row is left."""
     pred = run.crf_curve(table[:, 0] - np.log(scale))
     keep = (table[:, 1:] > 0.02) & (table[:, 1:] < 0.98)
+    if covered is not None:
+        x = table[:, :1]
+        keep &= (x >= covered[None, :, 0]) & (x <= covered[None, :, 1])
+    if not keep.any():
+        return None
     return float(np.sqrt(np.mean((pred - table[:, 1:])[keep] ** 2)))
 
 
@@ -215,7 +249,11 @@ def to_markdown(res: dict) -> str:
             f"(reference: {res['ldr_reference']})."
         )
     if "crf_rms" in m:
-        lines.append(f"CRF RMS error against the table: {m['crf_rms']:.4f} (LDR units).")
+        lo, hi = np.nanmin(res["crf_range_ln_exposure"]), np.nanmax(res["crf_range_ln_exposure"])
+        lines.append(
+            f"CRF RMS error against the table: {m['crf_rms']:.4f} (LDR units), over the log "
+            f"exposures the views cover (ln(R dt) {lo:.2f} to {hi:.2f}, 1st-99th percentile)."
+        )
     lines.append(
         "hdr_psnr: after one global scale fitted to the ground truth; hdr_psnr_raw: without."
     )

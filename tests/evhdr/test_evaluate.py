@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from calibrate.poses import load_poses
 from capture.exr import read_exr
 from evhdr.config import TrainConfig
-from evhdr.evaluate import evaluate, to_json, to_markdown
+from evhdr.evaluate import covered_range, crf_error, evaluate, to_json, to_markdown
 
 S, T = 2.5, np.array([1.0, -2.0, 0.5])
 ROT = Rotation.from_rotvec([0.3, -0.5, 0.9]).as_matrix()
@@ -96,3 +96,22 @@ def test_eval_sees_a_wrong_render(tiny_dataset):
     run.render = tinted
     m = evaluate(run, tiny_dataset["gt"], views="test")["mean"]
     assert 20 < m["hdr_psnr"] < 60 and m["ldr_psnr"] < 60
+
+
+def test_crf_error_counts_only_the_exposures_the_views_cover():
+    """The issue's CRF measure is over the exposures the data covers: a curve right there and
+    wrong in the extrapolated dark tail (where a gamma-1/5 table still reads 0.02-0.1) scores 0."""
+    x = np.linspace(-20, 0, 401)
+    table = np.column_stack([x] + [np.exp(x / 5)] * 3)  # a gamma-1/5 response
+    gts = [np.full((4, 4, 3), np.exp(-6.0)), np.full((4, 4, 3), np.exp(-2.0))]
+    gts[0][0, 0] = 0.0  # a black pixel holds no exposure
+    covered = covered_range(gts, [0.01, 0.01])
+    assert np.allclose(covered, [[-6 + np.log(0.01), -2 + np.log(0.01)]] * 3, atol=0.1)
+
+    class Run:
+        def crf_curve(self, ln_e):
+            good = (ln_e >= covered[0, 0]) & (ln_e <= covered[0, 1])
+            return np.where(good, np.exp(ln_e / 5), 0.0)[:, None].repeat(3, 1)
+
+    assert crf_error(Run(), table, 1.0, covered) < 1e-9
+    assert crf_error(Run(), table, 1.0) > 0.1  # over the whole unclipped table it is wrong
