@@ -11,7 +11,7 @@ from evhdr.model import EvHDRModel
 def _model(k: float) -> EvHDRModel:
     torch.manual_seed(0)
     field = TensorVMField(res=16)
-    with torch.no_grad():  # some structure: a dense slab inside the box
+    with torch.no_grad():  # random structure, so that the densities matter
         for p in field.sigma_vm.parameters():
             p.add_(0.3 * torch.randn_like(p))
     aabb = torch.tensor([[-1.0, -1.0, 0.0], [1.0, 1.0, 3.0]]) * k
@@ -21,7 +21,7 @@ def _model(k: float) -> EvHDRModel:
 def test_a_scene_in_other_pose_units_renders_the_same():
     """COLMAP's poses come at an arbitrary scale (22x the simulator's metres on the default
     recording): the same rays in units k times larger must give the same image and occupancy.
-    With densities per world unit they did not, and the default pipeline lost 6.5 dB."""
+    With densities per world unit they did not, and the default pipeline lost about 8 dB."""
     g = torch.Generator().manual_seed(1)
     o = torch.zeros(64, 3)
     d = torch.nn.functional.normalize(
