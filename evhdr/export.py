@@ -19,9 +19,9 @@ from capture.exr import write_exr
 from evhdr.config import TrainConfig
 from evhdr.data import TrainData, load_dataset
 from evhdr.metrics import mu_law
-from evhdr.model import EvHDRModel, check_format
+from evhdr.model import EvHDRModel
 from evhdr.rays import image_rays, scale_intrinsics
-from evhdr.train import CHECKPOINT, build_model, grid_resolution, pick_device
+from evhdr.train import CHECKPOINT, build_model, grid_resolution, pick_device, read_checkpoint
 
 
 @dataclass
@@ -54,8 +54,7 @@ def load_run(folder: str | Path, dataset: str | Path | None = None) -> Run:
         raise EvhdrError(
             f"{folder}: no trained run here (no {CHECKPOINT}); train with `evhdr train` first."
         )
-    state = torch.load(ck, map_location="cpu", weights_only=False)
-    check_format(state, ck)
+    state = read_checkpoint(ck)
     cfg = TrainConfig(**state["config"])
     data = load_dataset(dataset or state["dataset"])
     model = build_model(cfg, data)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from capture.errors import EvhdrError
 from evhdr.crf import CRF
 from evhdr.fields import MLPField, TensorVMField
 from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples, weights
@@ -130,16 +129,6 @@ class EvHDRModel(nn.Module):
         frac = self.grid.update(self.field.density, step, generator=generator)
         self.use_grid = True
         return frac
-
-
-def check_format(state: dict, path) -> None:
-    """Refuse a checkpoint whose weights this version would misread."""
-    found = state.get("model_format", 1)
-    if found != MODEL_FORMAT:
-        raise EvhdrError(
-            f"{path}: trained by another version of evhdr (model format {found}; this one "
-            f"reads {MODEL_FORMAT}); train it again."
-        )
 
 
 def build_field(

@@ -20,7 +20,7 @@ from evhdr.config import TrainConfig
 from evhdr.crf import CRF
 from evhdr.data import TrainData, frustum_aabb, load_dataset
 from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
-from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field, check_format
+from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field
 from evhdr.rays import pixel_rays
 from evhdr.render import distortion_loss
 
@@ -125,6 +125,19 @@ def sample_batch(
     )
 
 
+def read_checkpoint(path: Path, device: str | torch.device = "cpu") -> dict:
+    """A checkpoint written by ``Trainer.save``; one of another model format is refused, since
+    this version would misread its weights."""
+    state = torch.load(path, map_location=device, weights_only=False)
+    found = state.get("model_format", 1)
+    if found != MODEL_FORMAT:
+        raise EvhdrError(
+            f"{path}: trained by another version of evhdr (model format {found}; this one "
+            f"reads {MODEL_FORMAT}); train it again."
+        )
+    return state
+
+
 class Trainer:
     def __init__(self, dataset: str | Path, out: str | Path, cfg: TrainConfig) -> None:
         self.cfg = cfg
@@ -174,8 +187,7 @@ class Trainer:
         return self.out / CHECKPOINT
 
     def load(self, path: Path) -> None:
-        state = torch.load(path, map_location=self.device, weights_only=False)
-        check_format(state, path)
+        state = read_checkpoint(path, self.device)
         res = grid_resolution(self.cfg, max(state["step"] - 1, 0))  # as of the last step taken
         if self.cfg.field == "tensorf" and res != self.model.field.res:
             self.model.field.upsample(res)

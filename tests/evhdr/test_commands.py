@@ -1,9 +1,12 @@
 """`evhdr train / render / eval` on bad input: one line naming the thing and what to do."""
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from evhdr.cli import app
+from evhdr.train import train
+from tests.evhdr.conftest import tiny_config
 
 
 def _run(*args):
@@ -54,11 +57,6 @@ def test_eval_against_a_folder_that_is_not_ground_truth(tmp_path):
 
 def test_render_a_run_of_an_older_model_format(tiny_dataset, tmp_path):
     """A checkpoint whose densities are per world unit (format 1) would render wrongly now."""
-    import torch
-
-    from evhdr.train import train
-    from tests.evhdr.conftest import tiny_config
-
     out = tmp_path / "run"
     train(tiny_dataset["path"], out, tiny_config(iters=2, upsample_at=[]), progress=False)
     state = torch.load(out / "checkpoint.pt", weights_only=False)
