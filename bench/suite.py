@@ -1,6 +1,6 @@
 """Benchmark suite (issue 8): the paper's three kinds of data, its baselines, our evaluation.
 
-    .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--write-docs]
+    .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--seeds N] [--write-docs]
 
 For each dataset (over-exposed, blur, under-exposed) of each built-in scene (desk, studio) the
 simulator records 35 frames; every other frame trains, the rest are novel views (the paper: 17
@@ -17,7 +17,10 @@ the simulator's poses (so that the figures measure the reconstruction, not COLMA
 Evaluation is `evhdr eval`'s (evhdr/evaluate.py): HDR-NeRF protocol after one global scale
 (and raw), LDR through the learned CRF at novel exposures (dt / 4 and 4 dt), CRF error. Two
 extra rows: the learned CRF on a gamma-1/5 recording, and the desk recorded at two exposures 4x
-apart (consistency). ``--write-docs`` writes docs/suite.json and the suite's section of
+apart (consistency). Every training runs once per seed (``--seeds``, default 2: a one-minute
+run's figure moves by 1-2 dB with the seed alone, so one seed cannot tell a change from luck);
+the recordings are the same for every seed. Tables give the mean over scenes and seeds, and the
+leads also per seed. ``--write-docs`` writes docs/suite.json and the suite's section of
 docs/benchmarks.md from the results (nothing typed by hand).
 
 Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
@@ -125,15 +128,15 @@ def record(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
 
 
 def train_eval(
-    ds: Path, gt: Path, out: Path, minutes: float, method: str, size: str = "quick"
+    ds: Path, gt: Path, out: Path, minutes: float, method: str, size: str = "quick", seed: int = 0
 ) -> dict:
     kw = {**SCHEDULE[size], **METHODS[method][1]}
-    cfg = TrainConfig(holdout_every=2, iters=1_000_000, minutes=minutes, threads=2, **kw)
+    cfg = TrainConfig(holdout_every=2, iters=1_000_000, minutes=minutes, threads=2, seed=seed, **kw)
     t = Trainer(ds, out, cfg)
     t.fit(progress=False)
     run = load_run(out)
     dt = float(np.median(run.data.exposure_s.numpy()))
-    res = {"steps": t.step, "train_s": round(t.elapsed, 1)}
+    res = {"seed": seed, "steps": t.step, "train_s": round(t.elapsed, 1)}
     for views, tag in (("train", "in"), ("test", "nv")):
         r = evaluate(run, gt, views, exposures_s=[dt / 4, dt * 4])
         m = r["mean"]
@@ -150,41 +153,39 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", choices=sorted(SIZES), default="quick")
     ap.add_argument("--minutes", type=float, default=None, help="override the per-method budget")
+    ap.add_argument("--seeds", type=int, default=2, help="training seeds per method (0..N-1)")
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     w, h, minutes = SIZES[args.size]
     minutes = args.minutes or minutes
     torch.set_num_threads(2)
     t0 = time.monotonic()
-    rows, extra = [], {}
+    rows, extra = [], {"gamma5": [], "quarter_exposure": []}
+    e = SimConfig(preset="over-exposed").resolved()["exposure_us"]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for scene in SCENES:
-            for preset in DATASETS:
-                base = dict(scene=scene, preset=preset)
-                for method in METHODS:
-                    sim = dict(base)
-                    if method == "hdrnerf":
-                        sim.update(alternate_exposure=2.0, alternate_period=2)
-                    key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
-                    folder = tmp / key
-                    if not (folder / "ds.h5").exists():
-                        record(folder, w, h, **sim)
-                    gt = folder / "rec_gt"
-                    run = tmp / f"{key}-{method}"
-                    r = train_eval(folder / "ds.h5", gt, run, minutes, method, args.size)
-                    rows.append({"scene": scene, "dataset": preset, "method": method, **r})
-                    print(json.dumps(rows[-1]), flush=True)
-        ds, gt = record(tmp / "gamma5", w, h, scene="desk", crf="gamma5")
-        extra["gamma5"] = train_eval(ds, gt, tmp / "gamma5-run", minutes, "ours", args.size)
-        e = SimConfig(preset="over-exposed").resolved()["exposure_us"]
-        ds, gt = record(tmp / "quarter", w, h, scene="desk", exposure_us=e // 4)
-        q = train_eval(ds, gt, tmp / "quarter-run", minutes, "ours", args.size)
-        extra["quarter_exposure"] = q
-        extra["quarter_exposure"]["exposure_us"] = e // 4
-        print(json.dumps(extra), flush=True)
+        for seed in range(args.seeds):
+            for scene in SCENES:
+                for preset in DATASETS:
+                    for method in METHODS:
+                        sim = dict(scene=scene, preset=preset)
+                        if method == "hdrnerf":
+                            sim.update(alternate_exposure=2.0, alternate_period=2)
+                        key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
+                        ds, gt = _recorded(tmp / key, w, h, **sim)
+                        run = tmp / f"{key}-{method}-{seed}"
+                        r = train_eval(ds, gt, run, minutes, method, args.size, seed)
+                        rows.append({"scene": scene, "dataset": preset, "method": method, **r})
+                        print(json.dumps(rows[-1]), flush=True)
+            ds, gt = _recorded(tmp / "gamma5", w, h, scene="desk", crf="gamma5")
+            g = train_eval(ds, gt, tmp / f"gamma5-{seed}", minutes, "ours", args.size, seed)
+            ds, gt = _recorded(tmp / "quarter", w, h, scene="desk", exposure_us=e // 4)
+            q = train_eval(ds, gt, tmp / f"quarter-{seed}", minutes, "ours", args.size, seed)
+            extra["gamma5"].append(g)
+            extra["quarter_exposure"].append({**q, "exposure_us": e // 4})
+            print(json.dumps({"gamma5": g, "quarter_exposure": q}), flush=True)
     wall = (time.monotonic() - t0) / 60
-    out = summarise(rows, extra, args.size, w, h, minutes, wall)
+    out = summarise(rows, extra, args.size, w, h, minutes, wall, args.seeds)
     if args.write_docs:
         (ROOT / "docs" / "suite.json").write_text(to_json(out))
         write_docs(out)
@@ -196,12 +197,19 @@ def main() -> None:
     )
 
 
+def _recorded(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
+    """The recording in ``folder``, made on first use (every seed trains on the same data)."""
+    if not (folder / "ds.h5").exists():
+        record(folder, w, h, **sim)
+    return folder / "ds.h5", folder / "rec_gt"
+
+
 def _mean(vals):
     v = [x for x in vals if isinstance(x, float) and np.isfinite(x)]
     return float(np.mean(v)) if v else "n/a"
 
 
-def summarise(rows, extra, size, w, h, minutes, wall) -> dict:
+def summarise(rows, extra, size, w, h, minutes, wall, seeds: int = 1) -> dict:
     keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
     table = {}
     for d in DATASETS:
@@ -213,16 +221,27 @@ def summarise(rows, extra, size, w, h, minutes, wall) -> dict:
         for m in METHODS
     }
     return {
-        "command": f"python bench/suite.py --size {size} --write-docs",
+        "command": f"python bench/suite.py --size {size} --seeds {seeds} --write-docs",
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
         f"{'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'no GPU'}",
         "size": {"name": size, "width": w, "height": h, "minutes_per_method": minutes},
+        "seeds": seeds,
         "wall_min": round(wall, 1),
         "rows": rows,
         "table": table,
         "mean": mean,
         "extra": extra,
     }
+
+
+def lead_of(rows: list[dict], dataset: str, seed: int) -> float:
+    """Ours minus HDR-NeRF-style, novel-view HDR PSNR, mean over the scenes, for one seed."""
+
+    def nv(method: str) -> float:
+        sel = [r for r in rows if (r["dataset"], r["method"], r["seed"]) == (dataset, method, seed)]
+        return float(np.mean([r["nv_psnr"] for r in sel]))
+
+    return nv("ours") - nv("hdrnerf")
 
 
 def _f(v, digits=2):
@@ -236,8 +255,9 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
         f"Command: `{out['command']}`; machine: {out['machine']}; size `{s['name']}` "
         f"({s['width']} x {s['height']}, 35 frames, 18 training / 17 novel views), "
         f"{s['minutes_per_method']} min of training per method (schedule: "
-        f"{SCHEDULE[s['name']] or 'the default'}); whole suite {out['wall_min']} "
-        "min. Figures: mean over the scenes desk and studio; HDR = HDR-NeRF protocol after one "
+        f"{SCHEDULE[s['name']] or 'the default'}), training seeds 0-{out['seeds'] - 1}; whole "
+        f"suite {out['wall_min']} min. Figures: mean over the scenes desk and studio and the "
+        "seeds; HDR = HDR-NeRF protocol after one "
         "global scale (raw figures in docs/suite.json); LDR = novel views at dt/4 and 4 dt "
         "through the learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
         "",
@@ -257,26 +277,34 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
                 f"{_f(r['nv_lpips'], 3)} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
             )
     lines += ["", "Against the issue's `full`-size targets (novel views, HDR PSNR):", ""]
+    seeds = range(out["seeds"])
     for d, lead_target in zip(DATASETS, (5.0, 10.0, 10.0), strict=True):
         t = {m: out["table"][f"{d}/{m}"] for m in METHODS}
         ours = t["ours"]["nv_psnr"]
         lead = ours - t["hdrnerf"]["nv_psnr"]
+        per_seed = ", ".join(f"{lead_of(out['rows'], d, k):+.2f}" for k in seeds)
         ahead = all(ours > t[m]["nv_psnr"] for m in ("frames", "events"))
         lines.append(
             f"- {d}: ours {_f(ours)} dB input {_f(t['ours']['in_psnr'])} dB (targets 29 / 30); "
-            f"lead over HDR-NeRF-style {lead:+.2f} dB (target +{lead_target:.0f}); ahead of "
-            f"frames-only and events-only: {'yes' if ahead else 'no'}."
+            f"lead over HDR-NeRF-style {lead:+.2f} dB (target +{lead_target:.0f}; per seed "
+            f"{per_seed}); ahead of frames-only and events-only: {'yes' if ahead else 'no'}."
         )
     g, q = out["extra"]["gamma5"], out["extra"]["quarter_exposure"]
-    over = [r for r in out["rows"] if r["scene"] == "desk" and r["dataset"] == "over-exposed"]
-    base = next(r for r in over if r["method"] == "ours")
+    base = [
+        r["nv_psnr"]
+        for r in out["rows"]
+        if (r["scene"], r["dataset"], r["method"]) == ("desk", "over-exposed", "ours")
+    ]
+    diff = [abs(b - x["nv_psnr"]) for b, x in zip(base, q, strict=True)]
     lines += [
         "",
-        f"CRF on a gamma-1/5 recording (desk, over-exposed): RMS {_f(g['crf_rms'], 4)} (target "
-        "0.02).",
-        f"Consistency (desk, over-exposed, ours): novel-view HDR PSNR {_f(base['nv_psnr'])} dB at "
-        f"the preset exposure, {_f(q['nv_psnr'])} dB at a quarter of it ({q['exposure_us']} us); "
-        f"difference {_f(abs(base['nv_psnr'] - q['nv_psnr']))} dB (target: within 1 dB).",
+        f"CRF on a gamma-1/5 recording (desk, over-exposed): RMS "
+        f"{_f(_mean([x['crf_rms'] for x in g]), 4)} (target 0.02; per seed "
+        f"{', '.join(_f(x['crf_rms'], 4) for x in g)}).",
+        f"Consistency (desk, over-exposed, ours): novel-view HDR PSNR {_f(_mean(base))} dB at "
+        f"the preset exposure, {_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
+        f"({q[0]['exposure_us']} us); difference {_f(_mean(diff))} dB (target: within 1 dB; "
+        f"per seed {', '.join(_f(x) for x in diff)}).",
         "<!-- suite:end -->",
     ]
     text = doc.read_text()
