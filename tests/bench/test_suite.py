@@ -1,0 +1,68 @@
+"""The suite's table generator: what it writes must be the figures it was given."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location("suite", ROOT / "bench" / "suite.py")
+suite = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(suite)
+
+# novel-view PSNR by (method, seed); desk and studio are offset by +1 / -1 dB
+NV = {("ours", 0): 24.0, ("ours", 1): 22.0, ("hdrnerf", 0): 20.0, ("hdrnerf", 1): 21.5}
+
+
+def _rows() -> list[dict]:
+    rows = []
+    for seed in (0, 1):
+        for scene, offset in zip(suite.SCENES, (1.0, -1.0), strict=True):
+            for d in suite.DATASETS:
+                for m in suite.METHODS:
+                    nv = NV.get((m, seed), 10.0) + offset
+                    rows.append(
+                        {
+                            "scene": scene,
+                            "dataset": d,
+                            "method": m,
+                            "seed": seed,
+                            "in_psnr": nv,
+                            "in_ssim": 0.8,
+                            "in_lpips": "n/a",
+                            "nv_psnr": nv,
+                            "nv_ssim": 0.8,
+                            "nv_lpips": "n/a",
+                            "ldr_psnr": 20.0,
+                            "crf_rms": 0.03,
+                        }
+                    )
+    return rows
+
+
+def test_leads_are_taken_per_seed_and_averaged_over_scenes_and_seeds(tmp_path):
+    rows = _rows()
+    assert suite.lead_of(rows, "blur", 0) == pytest.approx(4.0)
+    assert suite.lead_of(rows, "blur", 1) == pytest.approx(0.5)
+    extra = {
+        "gamma5": [{"crf_rms": 0.021}, {"crf_rms": 0.025}],
+        "quarter_exposure": [
+            {"nv_psnr": 26.0, "exposure_us": 2500},
+            {"nv_psnr": 22.0, "exposure_us": 2500},
+        ],
+    }
+    out = suite.summarise(rows, extra, "quick", 96, 72, 1.0, 60.0, seeds=2)
+    assert out["table"]["blur/ours"]["nv_psnr"] == pytest.approx(23.0)
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n\nkept text\n")
+    suite.write_docs(out, doc)
+    suite.write_docs(out, doc)  # a second run replaces its block, nothing else
+    text = doc.read_text()
+    assert text.count("<!-- suite:begin") == 1 and "kept text" in text
+    assert "--seeds 2" in text and "training seeds 0-1" in text
+    assert "lead over HDR-NeRF-style +2.25 dB (target +10; per seed +4.00, +0.50)" in text
+    # desk over-exposed ours: 25.0 / 23.0 against the quarter exposure's 26.0 / 22.0
+    assert "RMS 0.0230 (target 0.02; per seed 0.0210, 0.0250)" in text
+    assert "difference 1.00 dB (target: within 1 dB; per seed 1.00, 1.00)" in text
