@@ -156,6 +156,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=2, help="training seeds per method (0..N-1)")
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
+    if args.seeds < 1:
+        ap.error("--seeds: train on at least one seed (e.g. --seeds 2).")
     w, h, minutes = SIZES[args.size]
     minutes = args.minutes or minutes
     torch.set_num_threads(2)
