@@ -66,3 +66,12 @@ def test_leads_are_taken_per_seed_and_averaged_over_scenes_and_seeds(tmp_path):
     # desk over-exposed ours: 25.0 / 23.0 against the quarter exposure's 26.0 / 22.0
     assert "RMS 0.0230 (target 0.02; per seed 0.0210, 0.0250)" in text
     assert "difference 1.00 dB (target: within 1 dB; per seed 1.00, 1.00)" in text
+
+
+def test_no_seeds_is_refused_with_one_sentence(monkeypatch, capsys):
+    monkeypatch.setattr("sys.argv", ["suite.py", "--seeds", "0"])
+    with pytest.raises(SystemExit) as exc:
+        suite.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "Traceback" not in err
+    assert "--seeds: train on at least one seed (e.g. --seeds 2)." in err
