@@ -3,10 +3,13 @@ default simulated scene (over-exposed preset), for the fast field and the paper'
 
     .venv/bin/python bench/training.py [--minutes-173 5] [--minutes-346 15] [--minutes-mlp 60]
 
-Ends with: RESULT hdr_psnr_5min_173=... hdr_psnr_15min_346=... speedup_vs_mlp=... peak_mib=...
-(speedup: the MLP's time to its best PSNR divided by the fast field's time to that PSNR, both
-trained side by side in this run on the 173 x 130 data; the MLP gets an hour, as in five minutes
-it barely leaves its start, and the fast field is probed every 4 s in its first minute)."""
+Ends with: RESULT hdr_psnr_5min_173=... hdr_psnr_15min_346=... speedup_vs_mlp=...
+speedup_to_final=... peak_mib=...
+(speedup_vs_mlp: the MLP's time to its best probe divided by the fast field's time to that PSNR;
+speedup_to_final: the same to the MLP's final full-view figure, the conservative reading, as
+the probes scatter by about 0.5 dB; both trained side by side in this run on the 173 x 130 data.
+The MLP gets an hour, as in five minutes it barely leaves its start, and the fast field is
+probed every 4 s in its first minute)."""
 
 from __future__ import annotations
 
@@ -111,11 +114,21 @@ def run(
     return probe.curve, final, t.step
 
 
-def time_to(curve, target: float) -> float | None:
+def time_to(curve: list[tuple[float, float]], target: float) -> float | None:
+    """First time (s) at which a (time s, PSNR dB) curve reaches ``target`` dB; None if never."""
     for t, p in curve:
         if p >= target:
             return t
     return None
+
+
+def speedup(slow: list[tuple[float, float]], fast: list[tuple[float, float]], target: float):
+    """Time the slow curve takes to ``target`` dB over the time the fast one takes (nan if
+    either never reaches it)."""
+    t_slow, t_fast = time_to(slow, target), time_to(fast, target)
+    if t_slow is None or t_fast is None:
+        return float("nan")
+    return t_slow / max(t_fast, 1e-3)
 
 
 def main() -> None:
@@ -141,12 +154,14 @@ def main() -> None:
         )
         best_mlp = max(p for _, p in mlp_curve)
         t_mlp, t_fast = time_to(mlp_curve, best_mlp), time_to(fast_curve, best_mlp)
-        speedup = (t_mlp / max(t_fast, 1e-3)) if t_fast is not None else float("nan")
+        to_best = speedup(mlp_curve, fast_curve, best_mlp)
+        to_final = speedup(mlp_curve, fast_curve, mlp_173)
         below = [(round(a, 1), round(b, 2)) for a, b in fast_curve if t_fast and a < t_fast]
         print(
             f"MLP best {best_mlp:.2f} dB at {t_mlp:.0f} s; fast field there at "
             f"{t_fast if t_fast is None else round(t_fast, 1)} s (its probe before: "
-            f"{below[-1] if below else None})"
+            f"{below[-1] if below else None}); to the MLP's final {mlp_173:.2f} dB: MLP "
+            f"{time_to(mlp_curve, mlp_173)} s, fast {time_to(fast_curve, mlp_173)} s"
         )
         (tmp / "l").mkdir()
         ds_l, gt_l = make_data(tmp / "l", 346, 260)
@@ -160,7 +175,7 @@ def main() -> None:
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
         f"RESULT hdr_psnr_5min_173={fast_173:.2f} hdr_psnr_15min_346={fast_346:.2f} "
-        f"speedup_vs_mlp={speedup:.1f} peak_mib={peak:.0f}"
+        f"speedup_vs_mlp={to_best:.1f} speedup_to_final={to_final:.1f} peak_mib={peak:.0f}"
     )
 
 
