@@ -122,13 +122,19 @@ def time_to(curve: list[tuple[float, float]], target: float) -> float | None:
     return None
 
 
-def speedup(slow: list[tuple[float, float]], fast: list[tuple[float, float]], target: float):
+def speedup(
+    slow: list[tuple[float, float]], fast: list[tuple[float, float]], target: float
+) -> float:
     """Time the slow curve takes to ``target`` dB over the time the fast one takes (nan if
     either never reaches it)."""
     t_slow, t_fast = time_to(slow, target), time_to(fast, target)
     if t_slow is None or t_fast is None:
         return float("nan")
     return t_slow / max(t_fast, 1e-3)
+
+
+def _s(t: float | None) -> str:
+    return "never" if t is None else f"{t:.1f}"
 
 
 def main() -> None:
@@ -161,7 +167,7 @@ def main() -> None:
             f"MLP best {best_mlp:.2f} dB at {t_mlp:.0f} s; fast field there at "
             f"{t_fast if t_fast is None else round(t_fast, 1)} s (its probe before: "
             f"{below[-1] if below else None}); to the MLP's final {mlp_173:.2f} dB: MLP "
-            f"{time_to(mlp_curve, mlp_173)} s, fast {time_to(fast_curve, mlp_173)} s"
+            f"{_s(time_to(mlp_curve, mlp_173))} s, fast {_s(time_to(fast_curve, mlp_173))} s"
         )
         (tmp / "l").mkdir()
         ds_l, gt_l = make_data(tmp / "l", 346, 260)
