@@ -2,15 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("suite", ROOT / "bench" / "suite.py")
-suite = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(suite)
+from tests.bench import load
+
+suite = load("suite")
 
 # novel-view PSNR by (method, seed); desk and studio are offset by +1 / -1 dB
 NV = {("ours", 0): 24.0, ("ours", 1): 22.0, ("hdrnerf", 0): 20.0, ("hdrnerf", 1): 21.5}

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("training", ROOT / "bench" / "training.py")
-training = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(training)
+from tests.bench import load
+
+training = load("training")
 
 # (training time s, PSNR dB): the slow field's probes scatter, so its best is above its final
 SLOW = [(0.0, 12.0), (1000.0, 18.9), (2000.0, 18.0), (3000.0, 19.9), (3600.0, 18.9)]
