@@ -162,12 +162,13 @@ def main() -> None:
         t_mlp, t_fast = time_to(mlp_curve, best_mlp), time_to(fast_curve, best_mlp)
         to_best = speedup(mlp_curve, fast_curve, best_mlp)
         to_final = speedup(mlp_curve, fast_curve, mlp_173)
+        tf_mlp, tf_fast = time_to(mlp_curve, mlp_173), time_to(fast_curve, mlp_173)
         below = [(round(a, 1), round(b, 2)) for a, b in fast_curve if t_fast and a < t_fast]
         print(
             f"MLP best {best_mlp:.2f} dB at {t_mlp:.0f} s; fast field there at "
             f"{t_fast if t_fast is None else round(t_fast, 1)} s (its probe before: "
             f"{below[-1] if below else None}); to the MLP's final {mlp_173:.2f} dB: MLP "
-            f"{_s(time_to(mlp_curve, mlp_173))} s, fast {_s(time_to(fast_curve, mlp_173))} s"
+            f"{_s(tf_mlp)} s, fast {_s(tf_fast)} s"
         )
         (tmp / "l").mkdir()
         ds_l, gt_l = make_data(tmp / "l", 346, 260)
