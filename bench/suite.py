@@ -66,11 +66,15 @@ SCENES = ("desk", "studio")
 DATASETS = ("over-exposed", "blur", "under-exposed")
 METHODS = {
     "ours": ("EvHDR-NeRF (ours)", {}),
+    # the frames-only methods see no events, so their pixels are drawn uniformly too
     "hdrnerf": (
         "HDR-NeRF-style (frames, 2 exposures)",
-        {"w_event": 0.0, "use_eexp": False},
+        {"w_event": 0.0, "use_eexp": False, "event_share": 0.0},
     ),
-    "frames": ("frames only (1 exposure)", {"w_event": 0.0, "use_eexp": False}),
+    "frames": (
+        "frames only (1 exposure)",
+        {"w_event": 0.0, "use_eexp": False, "event_share": 0.0},
+    ),
     "events": (
         "events only",
         # no empty-space skipping: events alone build a diffuse field that the grid's density

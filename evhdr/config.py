@@ -46,6 +46,20 @@ class TrainConfig(BaseModel):
     )
     occupancy_every: int = Field(200, ge=1, description="steps between grid updates")
     batch_pixels: int = Field(512, ge=1, description="event samples per step (2 rays each)")
+    event_share: float = Field(
+        0.5,
+        ge=0,
+        le=1,
+        description="share of each step's samples drawn where the pair has events, the rest "
+        "uniform over pixels (zero counts included): a quarter of the pixels see events between "
+        "two frames, and drawn uniformly their edges were under-fitted (the field's log change "
+        "against theta x count had slope 0.4-0.7 on pairs 2-16 frames apart). EventNeRF samples "
+        "event pixels preferentially too. Measured at 96x72, 1 minute (bench/suite.py's quick "
+        "schedule), novel-view HDR PSNR over 16 runs (2 scenes x over-/under-exposed/blur, "
+        "seeds 0-1, studio 0-3): mean +0.6 dB against 0 (10 of 16 better; studio over-exposed "
+        "+1.9, desk under-exposed -0.6), CRF error 0.057 -> 0.039, log-contrast slope "
+        "0.84 -> 0.93; a share of 0.25 was a coin flip (8 runs)",
+    )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
         None,

@@ -98,16 +98,32 @@ class Batch:
     counts: torch.Tensor  # [B]
 
 
+def event_pixels(data: TrainData, pair_ids: torch.Tensor) -> torch.Tensor:
+    """Where the training pairs have events: flat indices slot * H * W + pixel [M] (int64),
+    slot indexing ``pair_ids``, over valid pixels with a nonzero count."""
+    hit = (data.counts[pair_ids] != 0) & data.valid[None]
+    return torch.nonzero(hit.reshape(-1))[:, 0]
+
+
 def sample_batch(
     data: TrainData,
     pair_ids: torch.Tensor,
     pixels: torch.Tensor,
+    events: torch.Tensor,
     n: int,
+    event_share: float,
     g: torch.Generator,
     use_eexp: bool,
 ) -> Batch:
-    k = pair_ids[torch.randint(len(pair_ids), (n,), generator=g)]
-    pix = pixels[torch.randint(len(pixels), (n,), generator=g)]
+    """n (pair, pixel) samples: a share event_share of them drawn from ``events`` (see
+    ``event_pixels``), the rest uniformly over training pairs and valid pixels."""
+    ne = int(round(event_share * n)) if len(events) else 0
+    k = pair_ids[torch.randint(len(pair_ids), (n - ne,), generator=g)]
+    pix = pixels[torch.randint(len(pixels), (n - ne,), generator=g)]
+    if ne:
+        e = events[torch.randint(len(events), (ne,), generator=g)]
+        hw = data.height * data.width
+        k, pix = torch.cat([k, pair_ids[e // hw]]), torch.cat([pix, e % hw])
     v, u = pix // data.width, pix % data.width
     fi, fj = data.pairs[k, 0], data.pairs[k, 1]
     f = torch.cat([fi, fj])
@@ -163,6 +179,7 @@ class Trainer:
             )
         self.pair_ids = torch.tensor(keep)
         self.pixels = torch.nonzero(self.data.valid.reshape(-1))[:, 0]
+        self.events = event_pixels(self.data, self.pair_ids)
         self.theta = cfg.theta or self.data.theta
         self.history: list[dict] = []
 
@@ -214,7 +231,16 @@ class Trainer:
             m.field.upsample(res)  # new parameter shapes: a fresh optimiser state
             self.opt = make_optimizer(cfg, m)
         set_lr(self.opt, cfg, progress(cfg, self.step, self.elapsed))
-        b = sample_batch(self.data, self.pair_ids, self.pixels, cfg.batch_pixels, g, cfg.use_eexp)
+        b = sample_batch(
+            self.data,
+            self.pair_ids,
+            self.pixels,
+            self.events,
+            cfg.batch_pixels,
+            cfg.event_share,
+            g,
+            cfg.use_eexp,
+        )
         dev = self.device
         out = m.render_rays(b.o.to(dev), b.d.to(dev), generator=g)
         lr = out["log_radiance"]
