@@ -1,0 +1,30 @@
+"""Training settings: bad values are refused with one sentence naming the setting."""
+
+import pytest
+
+from capture.errors import EvhdrError
+from evhdr.config import load_train_config
+
+
+def test_an_out_of_range_setting_is_named(tmp_path):
+    bad = tmp_path / "train.yaml"
+    bad.write_text("event_share: 1.5\n")
+    with pytest.raises(
+        EvhdrError, match=r"^training setting event_share: .*less than or equal to 1"
+    ):
+        load_train_config(bad)
+
+
+def test_a_missing_or_malformed_config_says_so(tmp_path):
+    with pytest.raises(EvhdrError, match="no such training config"):
+        load_train_config(tmp_path / "absent.yaml")
+    listed = tmp_path / "list.yaml"
+    listed.write_text("- 1\n- 2\n")
+    with pytest.raises(EvhdrError, match="a mapping of settings"):
+        load_train_config(listed)
+
+
+def test_overrides_are_checked_too():
+    with pytest.raises(EvhdrError, match="training setting event_share"):
+        load_train_config(None, event_share=-0.1)
+    assert load_train_config(None, event_share=0.25).event_share == 0.25
