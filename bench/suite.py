@@ -64,17 +64,12 @@ SCHEDULE = {
 }
 SCENES = ("desk", "studio")
 DATASETS = ("over-exposed", "blur", "under-exposed")
+# the frames-only methods see no events, so their pixels are drawn uniformly too
+NO_EVENTS = {"w_event": 0.0, "use_eexp": False, "event_share": 0.0}
 METHODS = {
     "ours": ("EvHDR-NeRF (ours)", {}),
-    # the frames-only methods see no events, so their pixels are drawn uniformly too
-    "hdrnerf": (
-        "HDR-NeRF-style (frames, 2 exposures)",
-        {"w_event": 0.0, "use_eexp": False, "event_share": 0.0},
-    ),
-    "frames": (
-        "frames only (1 exposure)",
-        {"w_event": 0.0, "use_eexp": False, "event_share": 0.0},
-    ),
+    "hdrnerf": ("HDR-NeRF-style (frames, 2 exposures)", NO_EVENTS),
+    "frames": ("frames only (1 exposure)", NO_EVENTS),
     "events": (
         "events only",
         # no empty-space skipping: events alone build a diffuse field that the grid's density
