@@ -269,13 +269,16 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
     for d in DATASETS:
         for m, (name, _) in METHODS.items():
             r = out["table"][f"{d}/{m}"]
-            p_in, p_nv = PAPER.get((m, "input"), {}).get(d), PAPER.get((m, "novel"), {}).get(d)
-            cite_in = f" [{p_in[0]:.2f}]" if p_in else ""
-            cite_nv = f" [{p_nv[0]:.2f}]" if p_nv else ""
+            cell = {}
+            for view, tag in (("input", "in"), ("novel", "nv")):
+                paper = PAPER.get((m, view), {}).get(d)
+                for i, (key, digits) in enumerate((("psnr", 2), ("ssim", 3), ("lpips", 3))):
+                    cite = f" [{paper[i]:.{digits}f}]" if paper else ""
+                    cell[f"{tag}_{key}"] = _f(r[f"{tag}_{key}"], digits) + cite
             lines.append(
-                f"| {d} | {name} | {_f(r['in_psnr'])}{cite_in} | {_f(r['in_ssim'], 3)} | "
-                f"{_f(r['in_lpips'], 3)} | {_f(r['nv_psnr'])}{cite_nv} | {_f(r['nv_ssim'], 3)} | "
-                f"{_f(r['nv_lpips'], 3)} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
+                f"| {d} | {name} | {cell['in_psnr']} | {cell['in_ssim']} | {cell['in_lpips']} | "
+                f"{cell['nv_psnr']} | {cell['nv_ssim']} | {cell['nv_lpips']} | "
+                f"{_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
             )
     lines += ["", "Against the issue's `full`-size targets (novel views, HDR PSNR):", ""]
     seeds = range(out["seeds"])

@@ -35,9 +35,10 @@ def run_cmd(
     ev = res.get("evaluate")
     if ev and "mean" in ev.info:
         m = ev.info["mean"]
+        lp = m["hdr_lpips"]
         typer.echo(
             f"  HDR PSNR ({ev.info['set']} views): {m['hdr_psnr']:.2f} dB after one "
             f"global scale, {m['hdr_psnr_raw']:.2f} dB raw; SSIM {m['hdr_ssim']:.3f}; "
-            f"LPIPS {m['hdr_lpips']}"
+            f"LPIPS {f'{lp:.3f}' if isinstance(lp, float) else lp}"
         )
     typer.echo(f"  EXRs: {p.dir / 'export'}   report: {p.dir / 'report.html'}")

@@ -19,6 +19,7 @@ def _rows() -> list[dict]:
             for d in suite.DATASETS:
                 for m in suite.METHODS:
                     nv = NV.get((m, seed), 10.0) + offset
+                    lp = 0.1 * (seed + 1) if m == "ours" else "n/a"
                     rows.append(
                         {
                             "scene": scene,
@@ -27,10 +28,10 @@ def _rows() -> list[dict]:
                             "seed": seed,
                             "in_psnr": nv,
                             "in_ssim": 0.8,
-                            "in_lpips": "n/a",
+                            "in_lpips": lp,
                             "nv_psnr": nv,
                             "nv_ssim": 0.8,
-                            "nv_lpips": "n/a",
+                            "nv_lpips": lp,
                             "ldr_psnr": 20.0,
                             "crf_rms": 0.03,
                         }
@@ -58,6 +59,11 @@ def test_leads_are_taken_per_seed_and_averaged_over_scenes_and_seeds(tmp_path):
     text = doc.read_text()
     assert text.count("<!-- suite:begin") == 1 and "kept text" in text
     assert "--seeds 2" in text and "training seeds 0-1" in text
+    # LPIPS averaged like the rest; the paper's SSIM / LPIPS beside ours, "n/a" left bare
+    row = next(x for x in text.splitlines() if x.startswith("| over-exposed | EvHDR-NeRF"))
+    assert "| 0.800 [0.916] | 0.150 [0.059] |" in row and "| 0.150 [0.056] |" in row
+    row = next(x for x in text.splitlines() if x.startswith("| blur | events only"))
+    assert "| 0.800 | n/a |" in row
     assert "lead over HDR-NeRF-style +2.25 dB (target +10; per seed +4.00, +0.50)" in text
     # desk over-exposed ours: 25.0 / 23.0 against the quarter exposure's 26.0 / 22.0
     assert "RMS 0.0230 (target 0.02; per seed 0.0210, 0.0250)" in text

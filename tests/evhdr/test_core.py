@@ -107,7 +107,7 @@ def test_hdr_metrics_scale_fit_and_identity():
     assert fit_scale(pred, gt) == pytest.approx(7.0, rel=1e-5)
     m = hdr_metrics(pred, gt)
     assert m["hdr_psnr"] > 80 and m["hdr_psnr_raw"] < 30
-    assert m["hdr_lpips"] == "n/a" or isinstance(m["hdr_lpips"], float)
+    assert m["hdr_lpips"] == "n/a"  # 16 x 16: too small for LPIPS (tests/evhdr/test_lpips.py)
 
 
 def test_two_pass_render_matches_the_full_render():
