@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from capture.errors import EvhdrError
 from evhdr.lpips import LPIPS, _ArraysOnly, weights_path
 from evhdr.metrics import hdr_metrics
 
@@ -62,3 +63,13 @@ def test_hdr_metrics_report_lpips_from_this_network():
     assert hdr_metrics(worse, gt)["hdr_lpips"] > 1e-3
     # too small for AlexNet's pooling: n/a, not an error
     assert hdr_metrics(gt[:16, :16], gt[:16, :16])["hdr_lpips"] == "n/a"
+
+
+def test_an_unreadable_weights_file_is_one_sentence(tmp_path):
+    bad = tmp_path / "alexnet.ckpt"
+    bad.write_bytes(pickle.dumps({"AlexNet_0": {}})[:-3])  # cut short
+    with pytest.raises(EvhdrError, match=r"could not be read .*--force-reinstall --no-deps"):
+        LPIPS.from_file(bad)
+    bad.write_bytes(pickle.dumps({"AlexNet_0": {}}))  # readable, but no layers
+    with pytest.raises(EvhdrError, match="could not be read"):
+        LPIPS.from_file(bad)
