@@ -106,8 +106,11 @@ class LPIPS(nn.Module):
     def forward(self, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         total = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
         for i, (fa, fb) in enumerate(zip(self.features(a), self.features(b), strict=True)):
-            na = fa / (fa.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
-            nb = fb / (fb.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)
-            d = (na - nb).pow(2) * getattr(self, f"lin{i}").view(1, -1, 1, 1)
+            d = (_unit(fa) - _unit(fb)).pow(2) * getattr(self, f"lin{i}").view(1, -1, 1, 1)
             total = total + d.sum(1).mean((1, 2))
         return total
+
+
+def _unit(f: torch.Tensor) -> torch.Tensor:
+    """Features [N, C, H, W] scaled to unit length over the channels."""
+    return f / (f.pow(2).sum(1, keepdim=True).sqrt() + 1e-10)

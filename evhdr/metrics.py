@@ -10,6 +10,8 @@ inside its range (between 1e-3 and 0.9 of its maximum)."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
@@ -81,14 +83,10 @@ def lpips_or_na(a: np.ndarray, b: np.ndarray):
         return float(net(ta, tb)[0])
 
 
-_NET: dict = {}
-
-
+@functools.cache
 def _lpips_net():
     """The LPIPS network, loaded once; None without its weights."""
-    if "net" not in _NET:
-        from evhdr.lpips import LPIPS, weights_path
+    from evhdr.lpips import LPIPS, weights_path
 
-        path = weights_path()
-        _NET["net"] = LPIPS.from_file(path) if path else None
-    return _NET["net"]
+    path = weights_path()
+    return LPIPS.from_file(path) if path else None
