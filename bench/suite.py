@@ -1,8 +1,10 @@
 """Benchmark suite (issue 8): the paper's three kinds of data, its baselines, our evaluation.
 
-    .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--seeds N] [--write-docs]
+    .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--seeds N]
+                                    [--scenes desk,studio] [--write-docs]
 
-For each dataset (over-exposed, blur, under-exposed) of each built-in scene (desk, studio) the
+For each dataset (over-exposed, blur, under-exposed) of each scene (default desk and studio, the
+scenes the defaults were measured on; ``--scenes gallery`` runs the held-out scene) the
 simulator records 35 frames; every other frame trains, the rest are novel views (the paper: 17
 training views of 35). Each method trains on the same data with the same wall-time budget, on
 the simulator's poses (so that the figures measure the reconstruction, not COLMAP):
@@ -16,12 +18,14 @@ the simulator's poses (so that the figures measure the reconstruction, not COLMA
 
 Evaluation is `evhdr eval`'s (evhdr/evaluate.py): HDR-NeRF protocol after one global scale
 (and raw), LDR through the learned CRF at novel exposures (dt / 4 and 4 dt), CRF error. Two
-extra rows: the learned CRF on a gamma-1/5 recording, and the desk recorded at two exposures 4x
-apart (consistency). Every training runs once per seed (``--seeds``, default 2: a one-minute
-run's figure moves by 1-2 dB with the seed alone, so one seed cannot tell a change from luck);
-the recordings are the same for every seed. Tables give the mean over scenes and seeds, and the
-leads also per seed. ``--write-docs`` writes docs/suite.json and the suite's section of
-docs/benchmarks.md from the results (nothing typed by hand).
+extra rows: the learned CRF on a gamma-1/5 recording, and the first scene recorded at two
+exposures 4x apart (consistency). Every training runs once per seed (``--seeds``, default 2: a
+one-minute run's figure moves by 1-2 dB with the seed alone, so one seed cannot tell a change
+from luck); the recordings are the same for every seed. Tables give the mean over scenes and
+seeds, and the leads also per seed. ``--write-docs`` writes docs/suite.json and the suite's
+section of docs/benchmarks.md from the results (nothing typed by hand); another set of scenes
+gets its own JSON (docs/suite-gallery.json) and its own block, so the main table is left as it
+was.
 
 Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
 
@@ -40,6 +44,7 @@ import torch
 
 from capture.sim.config import SimConfig
 from capture.sim.record import record_simulation
+from capture.sim.scene import HELD_OUT, SCENES
 from evhdr.config import TrainConfig
 from evhdr.evaluate import evaluate, to_json
 from evhdr.export import load_run
@@ -62,7 +67,6 @@ SCHEDULE = {
     },
     "full": {},
 }
-SCENES = ("desk", "studio")
 DATASETS = ("over-exposed", "blur", "under-exposed")
 # the frames-only methods see no events, so their pixels are drawn uniformly too
 NO_EVENTS = {"w_event": 0.0, "use_eexp": False, "event_share": 0.0}
@@ -153,10 +157,23 @@ def main() -> None:
     ap.add_argument("--size", choices=sorted(SIZES), default="quick")
     ap.add_argument("--minutes", type=float, default=None, help="override the per-method budget")
     ap.add_argument("--seeds", type=int, default=2, help="training seeds per method (0..N-1)")
+    ap.add_argument(
+        "--scenes",
+        default=",".join(SCENES),
+        help=f"comma-separated built-in scenes (default {','.join(SCENES)}; held out: "
+        f"{','.join(HELD_OUT)})",
+    )
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     if args.seeds < 1:
         ap.error("--seeds: train on at least one seed (e.g. --seeds 2).")
+    scenes = tuple(x.strip() for x in args.scenes.split(",") if x.strip())
+    unknown = [x for x in scenes if x not in (*SCENES, *HELD_OUT)]
+    if unknown or not scenes:
+        ap.error(
+            f"--scenes: {', '.join(unknown) or 'none given'} is not a built-in scene; use "
+            f"{', '.join((*SCENES, *HELD_OUT))}."
+        )
     w, h, minutes = SIZES[args.size]
     minutes = args.minutes or minutes
     torch.set_num_threads(2)
@@ -166,7 +183,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for seed in range(args.seeds):
-            for scene in SCENES:
+            for scene in scenes:
                 for preset in DATASETS:
                     for method in METHODS:
                         sim = dict(scene=scene, preset=preset)
@@ -178,17 +195,18 @@ def main() -> None:
                         r = train_eval(ds, gt, run, minutes, method, args.size, seed)
                         rows.append({"scene": scene, "dataset": preset, "method": method, **r})
                         print(json.dumps(rows[-1]), flush=True)
-            ds, gt = _recorded(tmp / "gamma5", w, h, scene="desk", crf="gamma5")
+            first = scenes[0]
+            ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
             g = train_eval(ds, gt, tmp / f"gamma5-{seed}", minutes, "ours", args.size, seed)
-            ds, gt = _recorded(tmp / "quarter", w, h, scene="desk", exposure_us=e // 4)
+            ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
             q = train_eval(ds, gt, tmp / f"quarter-{seed}", minutes, "ours", args.size, seed)
             extra["gamma5"].append(g)
             extra["quarter_exposure"].append({**q, "exposure_us": e // 4})
             print(json.dumps({"gamma5": g, "quarter_exposure": q}), flush=True)
     wall = (time.monotonic() - t0) / 60
-    out = summarise(rows, extra, args.size, w, h, minutes, wall, args.seeds)
+    out = summarise(rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes)
     if args.write_docs:
-        (ROOT / "docs" / "suite.json").write_text(to_json(out))
+        (ROOT / "docs" / f"suite{_tag(scenes)}.json").write_text(to_json(out))
         write_docs(out)
     ours = out["mean"]["ours"]["nv_psnr"]
     hdrn = out["mean"]["hdrnerf"]["nv_psnr"]
@@ -210,7 +228,12 @@ def _mean(vals):
     return float(np.mean(v)) if v else "n/a"
 
 
-def summarise(rows, extra, size, w, h, minutes, wall, seeds: int = 1) -> dict:
+def _tag(scenes) -> str:
+    """'' for the default scenes, else '-' and their names: the JSON's and doc block's name."""
+    return "" if tuple(scenes) == SCENES else "-" + "-".join(scenes)
+
+
+def summarise(rows, extra, size, w, h, minutes, wall, seeds: int = 1, scenes=SCENES) -> dict:
     keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
     table = {}
     for d in DATASETS:
@@ -221,8 +244,10 @@ def summarise(rows, extra, size, w, h, minutes, wall, seeds: int = 1) -> dict:
         m: {k: _mean([r[k] for r in rows if r["method"] == m]) for k in (*keys, "crf_rms")}
         for m in METHODS
     }
+    flag = f" --scenes {','.join(scenes)}" if _tag(scenes) else ""
     return {
-        "command": f"python bench/suite.py --size {size} --seeds {seeds} --write-docs",
+        "command": f"python bench/suite.py --size {size} --seeds {seeds}{flag} --write-docs",
+        "scenes": list(scenes),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
         f"{'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'no GPU'}",
         "size": {"name": size, "width": w, "height": h, "minutes_per_method": minutes},
@@ -251,13 +276,16 @@ def _f(v, digits=2):
 
 def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
     s = out["size"]
+    scenes = out.get("scenes", list(SCENES))
+    mark = f"suite{_tag(scenes)}"
     lines = [
-        "<!-- suite:begin (generated by bench/suite.py --write-docs; do not edit) -->",
+        f"<!-- {mark}:begin (generated by bench/suite.py --write-docs; do not edit) -->",
         f"Command: `{out['command']}`; machine: {out['machine']}; size `{s['name']}` "
         f"({s['width']} x {s['height']}, 35 frames, 18 training / 17 novel views), "
         f"{s['minutes_per_method']} min of training per method (schedule: "
         f"{SCHEDULE[s['name']] or 'the default'}), training seeds 0-{out['seeds'] - 1}; whole "
-        f"suite {out['wall_min']} min. Figures: mean over the scenes desk and studio and the "
+        f"suite {out['wall_min']} min. Figures: mean over the scene"
+        f"{'s ' + ' and '.join(scenes) if len(scenes) > 1 else ' ' + scenes[0]} and the "
         "seeds; HDR = HDR-NeRF protocol after one "
         "global scale (raw figures in docs/suite.json); LDR = novel views at dt/4 and 4 dt "
         "through the learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
@@ -297,27 +325,31 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
     base = [
         r["nv_psnr"]
         for r in out["rows"]
-        if (r["scene"], r["dataset"], r["method"]) == ("desk", "over-exposed", "ours")
+        if (r["scene"], r["dataset"], r["method"]) == (scenes[0], "over-exposed", "ours")
     ]
     diff = [abs(b - x["nv_psnr"]) for b, x in zip(base, q, strict=True)]
     lines += [
         "",
-        f"CRF on a gamma-1/5 recording (desk, over-exposed): RMS "
+        f"CRF on a gamma-1/5 recording ({scenes[0]}, over-exposed): RMS "
         f"{_f(_mean([x['crf_rms'] for x in g]), 4)} (target 0.02; per seed "
         f"{', '.join(_f(x['crf_rms'], 4) for x in g)}).",
-        f"Consistency (desk, over-exposed, ours): novel-view HDR PSNR {_f(_mean(base))} dB at "
-        f"the preset exposure, {_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
+        f"Consistency ({scenes[0]}, over-exposed, ours): novel-view HDR PSNR "
+        f"{_f(_mean(base))} dB at the preset exposure, "
+        f"{_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
         f"({q[0]['exposure_us']} us); difference {_f(_mean(diff))} dB (target: within 1 dB; "
         f"per seed {', '.join(_f(x) for x in diff)}).",
-        "<!-- suite:end -->",
+        f"<!-- {mark}:end -->",
     ]
     text = doc.read_text()
-    a, b = "<!-- suite:begin", "<!-- suite:end -->"
+    a, b = f"<!-- {mark}:begin", f"<!-- {mark}:end -->"
     block = "\n".join(lines)
     if a in text:
         text = text[: text.index(a)] + block + text[text.index(b) + len(b) :]
     else:
-        text += "\n## Benchmark suite (`bench/suite.py`)\n\n" + block + "\n"
+        title = "## Benchmark suite (`bench/suite.py`)"
+        if _tag(scenes):
+            title = f"### The suite on {', '.join(scenes)} (`--scenes {','.join(scenes)}`)"
+        text += f"\n{title}\n\n" + block + "\n"
     doc.write_text(text)
 
 

@@ -33,7 +33,7 @@ def capture_cmd(
     duration: str | None = typer.Option(None, help="e.g. 2s, 500ms (sim default 2s)"),
     start: str | None = typer.Option(None, help="replay: start, counted from the first timestamp"),
     preset: str = typer.Option("over-exposed", help="sim: over-exposed, blur, under-exposed"),
-    scene: str = typer.Option("desk", help="sim: desk, studio or calibration-board"),
+    scene: str = typer.Option("desk", help="sim: desk, studio, gallery or calibration-board"),
     board: str = typer.Option("charuco:7x5:40mm:30mm:DICT_5X5_100", help="sim: board spec"),
     resolution: str = typer.Option("346x260", help="sim: WIDTHxHEIGHT"),
     seed: int = typer.Option(0, help="sim: random seed"),

@@ -27,4 +27,5 @@ def first_validation_error(exc) -> str:
     """A pydantic ValidationError as 'field.path: what is allowed' (its first error)."""
     e = exc.errors()[0]
     where = ".".join(str(p) for p in e["loc"]) or "value"
-    return f"{where}: {e['msg']}"
+    msg = e["msg"].removeprefix("Value error, ")  # a validator's own sentence, as it wrote it
+    return f"{where}: {msg}"

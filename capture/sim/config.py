@@ -5,7 +5,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from capture.sim.scene import BUILT_IN
 
 PRESETS = ("over-exposed", "blur", "under-exposed", "none")
 
@@ -15,7 +17,9 @@ class SimConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    scene: str = Field("desk", description="built-in scene: desk, studio, calibration-board")
+    scene: str = Field(
+        "desk", description="built-in scene: desk, studio, gallery (held out), calibration-board"
+    )
     preset: Literal["over-exposed", "blur", "under-exposed", "none"] = Field(
         "over-exposed", description="exposure / motion preset (the paper's three datasets)"
     )
@@ -62,6 +66,13 @@ class SimConfig(BaseModel):
         "charuco:7x5:40mm:30mm:DICT_5X5_100",
         description="calibration-board scene: the board (the default of calibrate intrinsics)",
     )
+
+    @field_validator("scene")
+    @classmethod
+    def _scene(cls, v: str) -> str:
+        if v not in BUILT_IN:
+            raise ValueError(f"no built-in scene {v!r}; use one of {', '.join(BUILT_IN)}")
+        return v
 
     def resolved(self) -> dict:
         """Preset defaults filled in: exposure_us, gain, speed, render_hz."""

@@ -163,7 +163,7 @@ def _room(mat) -> list:
 
 
 def build_scene(name: str = "desk", seed: int = 0) -> Scene:
-    """A built-in scene by name: "desk" (default) or "studio". Every surface has its own
+    """A built-in scene by name: "desk" (default), "studio" or "gallery". Every surface has its own
     texture, one tile over the whole surface, so nothing repeats (repetition confuses SfM)."""
     rng = np.random.default_rng(1000 + seed)
     textures: list[np.ndarray] = []
@@ -194,7 +194,26 @@ def build_scene(name: str = "desk", seed: int = 0) -> Scene:
         ]
         lights = [((-0.8, 2.6, 2.0), 1.4), ((1.0, 2.5, 1.6), 0.8)]
         return Scene(name, prims, lights, textures, look_at=(0.0, 2.0, 0.8))
-    raise ValueError(f"unknown scene {name!r}; built-in scenes: desk, studio, calibration-board")
+    if name == "gallery":
+        # held out: no default was measured on it (bench/suite.py --scenes gallery); unlike
+        # desk and studio, a dark partition and a near-black sphere, an emitting globe in the
+        # room, and a lit hotspot on the back wall that saturates without being an emitter
+        prims = _room(mat) + [
+            Box((-1.6, 2.3, 0.0), (-0.9, 2.45, 1.9), mat((0.12, 0.12, 0.14), 0.8)),
+            Box((-0.35, 1.7, 0.0), (0.05, 2.1, 0.6), mat((0.75, 0.72, 0.65), 1.5)),
+            Sphere((-0.15, 1.9, 0.78), 0.18, mat((0.08, 0.08, 0.1), 0.7)),
+            Box((0.55, 2.0, 0.0), (0.9, 2.35, 0.9), mat((0.5, 0.6, 0.75), 1.2)),
+            Sphere((0.72, 2.17, 1.03), 0.13, mat((0.95, 0.9, 0.55), 0.6)),
+            Box((1.35, 2.5, 0.0), (1.5, 2.65, 2.6), mat((0.8, 0.45, 0.3), 0.7)),
+            Sphere((1.0, 2.6, 1.85), 0.1, mat((1.0, 0.9, 0.75), 0.4, 30.0)),
+        ]
+        lights = [((0.3, 2.9, 1.4), 2.2), ((-1.5, 0.5, 2.2), 0.4)]
+        return Scene(
+            name, prims, lights, textures, camera_centre=(-0.1, 0.0, 1.25), look_at=(0.1, 2.0, 0.9)
+        )
+    raise ValueError(f"unknown scene {name!r}; built-in scenes: {', '.join(BUILT_IN)}")
 
 
-SCENES = ("desk", "studio")
+SCENES = ("desk", "studio")  # the scenes the defaults were measured on (bench/suite.py)
+HELD_OUT = ("gallery",)  # never used to choose a default: a check that they carry over
+BUILT_IN = (*SCENES, *HELD_OUT, "calibration-board")

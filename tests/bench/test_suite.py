@@ -12,10 +12,10 @@ suite = load("suite")
 NV = {("ours", 0): 24.0, ("ours", 1): 22.0, ("hdrnerf", 0): 20.0, ("hdrnerf", 1): 21.5}
 
 
-def _rows() -> list[dict]:
+def _rows(scenes=suite.SCENES) -> list[dict]:
     rows = []
     for seed in (0, 1):
-        for scene, offset in zip(suite.SCENES, (1.0, -1.0), strict=True):
+        for scene, offset in zip(scenes, (1.0, -1.0), strict=False):
             for d in suite.DATASETS:
                 for m in suite.METHODS:
                     nv = NV.get((m, seed), 10.0) + offset
@@ -68,6 +68,49 @@ def test_leads_are_taken_per_seed_and_averaged_over_scenes_and_seeds(tmp_path):
     # desk over-exposed ours: 25.0 / 23.0 against the quarter exposure's 26.0 / 22.0
     assert "RMS 0.0230 (target 0.02; per seed 0.0210, 0.0250)" in text
     assert "difference 1.00 dB (target: within 1 dB; per seed 1.00, 1.00)" in text
+
+
+EXTRA = {
+    "gamma5": [{"crf_rms": 0.021}, {"crf_rms": 0.025}],
+    "quarter_exposure": [
+        {"nv_psnr": 26.0, "exposure_us": 2500},
+        {"nv_psnr": 22.0, "exposure_us": 2500},
+    ],
+}
+
+
+def test_a_held_out_scene_gets_its_own_block_and_leaves_the_main_table(tmp_path):
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    main = suite.summarise(_rows(), EXTRA, "quick", 96, 72, 1.0, 60.0, seeds=2)
+    suite.write_docs(main, doc)
+    before = doc.read_text()
+    held = suite.summarise(
+        _rows(("gallery",)), EXTRA, "quick", 96, 72, 1.0, 30.0, seeds=2, scenes=("gallery",)
+    )
+    assert (
+        held["command"]
+        == "python bench/suite.py --size quick --seeds 2 --scenes gallery --write-docs"
+    )
+    suite.write_docs(held, doc)
+    suite.write_docs(held, doc)
+    text = doc.read_text()
+    assert text.startswith(before)  # the main block untouched
+    assert text.count("<!-- suite-gallery:begin") == 1 and text.count("<!-- suite:begin") == 1
+    block = text[text.index("<!-- suite-gallery:begin") :]
+    assert "mean over the scene gallery and the seeds" in block
+    assert "Consistency (gallery, over-exposed, ours): novel-view HDR PSNR 24.00 dB" in block
+    # gallery rows carry the +1 dB offset only: ours 25.0 / 23.0 against HDR-NeRF's 21.0 / 22.5
+    assert "lead over HDR-NeRF-style +2.25 dB" in block
+
+
+def test_an_unknown_scene_is_refused_with_one_sentence(monkeypatch, capsys):
+    monkeypatch.setattr("sys.argv", ["suite.py", "--scenes", "desk,garden"])
+    with pytest.raises(SystemExit) as exc:
+        suite.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "Traceback" not in err
+    assert "--scenes: garden is not a built-in scene; use desk, studio, gallery." in err
 
 
 def test_no_seeds_is_refused_with_one_sentence(monkeypatch, capsys):

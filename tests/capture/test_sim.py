@@ -1,12 +1,16 @@
 import json
 
 import numpy as np
+import pytest
+from pydantic import ValidationError
 
 from capture.aedat4 import read_aedat4
+from capture.errors import first_validation_error
 from capture.exr import read_exr
 from capture.recording import channel_map
 from capture.sim.config import SimConfig
 from capture.sim.events import LOG_EPS
+from capture.sim.scene import BUILT_IN, HELD_OUT, SCENES
 from capture.sim.simulate import simulate
 from capture.sim.trajectory import opengl_to_opencv
 
@@ -118,3 +122,22 @@ def test_frame_renders_cover_the_pixel_square():
         assert sorted(strips.tolist()) == list(range(n))
         quadrants = {(bool(u >= 0), bool(v >= 0)) for u, v in pts}
         assert len(quadrants) == 4  # and every quarter of the pixel is sampled
+
+
+@pytest.mark.parametrize("scene", [*SCENES, *HELD_OUT])
+def test_every_built_in_scene_is_a_high_dynamic_range_recording(scene):
+    # what the suite needs of a scene: radiance over three decades, frames that clip at the
+    # over-exposed preset, and events (a held-out scene that broke any of these would make its
+    # check of the defaults meaningless)
+    sim = simulate(SimConfig(scene=scene, width=48, height=36, duration_s=0.3, seed=2))
+    lo, hi = np.percentile(sim.hdr, [1, 99.9])
+    assert hi / lo > 1000
+    assert np.mean(sim.recording.frames >= 254) > 0.005
+    assert len(sim.recording.events) > 48 * 36
+
+
+def test_an_unknown_scene_is_named_with_the_choices():
+    with pytest.raises(ValidationError) as exc:
+        SimConfig(scene="garden")
+    msg = first_validation_error(exc.value)
+    assert msg == "scene: no built-in scene 'garden'; use one of " + ", ".join(BUILT_IN)
