@@ -286,9 +286,9 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
         f"{SCHEDULE[s['name']] or 'the default'}), training seeds 0-{out['seeds'] - 1}; whole "
         f"suite {out['wall_min']} min. Figures: mean over the scene"
         f"{'s ' + ' and '.join(scenes) if len(scenes) > 1 else ' ' + scenes[0]} and the "
-        "seeds; HDR = HDR-NeRF protocol after one "
-        "global scale (raw figures in docs/suite.json); LDR = novel views at dt/4 and 4 dt "
-        "through the learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
+        "seeds; HDR = HDR-NeRF protocol after one global scale (raw figures in "
+        f"docs/suite{_tag(scenes)}.json); LDR = novel views at dt/4 and 4 dt through the "
+        "learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
         "",
         "| dataset | method | input PSNR | input SSIM | input LPIPS | novel PSNR | novel SSIM | "
         "novel LPIPS | LDR PSNR | CRF RMS |",

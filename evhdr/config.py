@@ -58,7 +58,9 @@ class TrainConfig(BaseModel):
         "schedule), novel-view HDR PSNR over 16 runs (2 scenes x over-/under-exposed/blur, "
         "seeds 0-1, studio 0-3): mean +0.6 dB against 0 (10 of 16 better; studio over-exposed "
         "+1.9, desk under-exposed -0.6), CRF error 0.057 -> 0.039, log-contrast slope "
-        "0.84 -> 0.93; a share of 0.25 was a coin flip (8 runs)",
+        "0.84 -> 0.93; a share of 0.25 was a coin flip (8 runs). On the held-out scene (gallery, "
+        "6 runs, the same protocol) it did not carry over: -0.12 dB against 0, CRF error "
+        "0.039 against 0.032",
     )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
