@@ -99,24 +99,26 @@ def test_a_held_out_scene_gets_its_own_block_and_leaves_the_main_table(tmp_path)
     assert text.count("<!-- suite-gallery:begin") == 1 and text.count("<!-- suite:begin") == 1
     block = text[text.index("<!-- suite-gallery:begin") :]
     assert "mean over the scene gallery and the seeds" in block
+    assert "raw figures in docs/suite-gallery.json" in block
     assert "Consistency (gallery, over-exposed, ours): novel-view HDR PSNR 24.00 dB" in block
     # gallery rows carry the +1 dB offset only: ours 25.0 / 23.0 against HDR-NeRF's 21.0 / 22.5
     assert "lead over HDR-NeRF-style +2.25 dB" in block
 
 
-def test_an_unknown_scene_is_refused_with_one_sentence(monkeypatch, capsys):
-    monkeypatch.setattr("sys.argv", ["suite.py", "--scenes", "desk,garden"])
+@pytest.mark.parametrize(
+    "argv, sentence",
+    [
+        (["--seeds", "0"], "--seeds: train on at least one seed (e.g. --seeds 2)."),
+        (
+            ["--scenes", "desk,garden"],
+            "--scenes: garden is not a built-in scene; use desk, studio, gallery.",
+        ),
+    ],
+)
+def test_bad_arguments_are_refused_with_one_sentence(monkeypatch, capsys, argv, sentence):
+    monkeypatch.setattr("sys.argv", ["suite.py", *argv])
     with pytest.raises(SystemExit) as exc:
         suite.main()
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "Traceback" not in err
-    assert "--scenes: garden is not a built-in scene; use desk, studio, gallery." in err
-
-
-def test_no_seeds_is_refused_with_one_sentence(monkeypatch, capsys):
-    monkeypatch.setattr("sys.argv", ["suite.py", "--seeds", "0"])
-    with pytest.raises(SystemExit) as exc:
-        suite.main()
-    err = capsys.readouterr().err
-    assert exc.value.code == 2 and "Traceback" not in err
-    assert "--seeds: train on at least one seed (e.g. --seeds 2)." in err
+    assert sentence in err
