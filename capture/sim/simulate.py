@@ -18,6 +18,7 @@ import numpy as np
 
 from calibrate.camera import Camera, camera_rays
 from calibrate.poses import write_transforms
+from capture.errors import EvhdrError
 from capture.exr import write_exr
 from capture.recording import IMU_DTYPE, Recording, channel_map
 from capture.sim.config import SimConfig
@@ -179,7 +180,11 @@ def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.nd
         exps.append(e)
         k += 1
     if not starts:
-        raise ValueError("duration too short for one frame at this frame rate and exposure")
+        need_ms = (1000 + exposure_us) / 1000
+        raise EvhdrError(
+            f"a {cfg.duration_s * 1e3:g} ms recording holds no frame: the first exposure starts "
+            f"1 ms in and lasts {exposure_us / 1000:g} ms; simulate at least {need_ms:g} ms."
+        )
     return np.array(starts, np.int64), np.array(exps, np.int64)
 
 

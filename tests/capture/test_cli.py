@@ -64,3 +64,15 @@ def test_bad_option_values_are_named(tmp_path):
         ["capture", "--device", "sim", "--output", str(tmp_path / "x.aedat4"), "--preset", "sunny"],
     )
     assert res.exit_code == 1 and "preset" in res.output
+
+
+def test_a_simulation_too_short_for_one_frame_says_how_long_to_make_it(tmp_path):
+    out = tmp_path / "x.aedat4"
+    args = ["capture", "--device", "sim", "--output", str(out), "--resolution", "48x36"]
+    res = runner.invoke(app, [*args, "--duration", "5ms"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "a 5 ms recording holds no frame" in res.output
+    assert "simulate at least 11 ms." in res.output and not out.exists()
+    res = runner.invoke(app, [*args, "--duration", "11ms", "--scene", "foo"])
+    assert res.exit_code == 1
+    assert "no built-in scene 'foo'; use one of desk, studio, gallery" in res.output
