@@ -165,25 +165,29 @@ def _scene(cfg: SimConfig) -> Scene:
     return build_scene(cfg.scene, cfg.seed)
 
 
+FIRST_FRAME_US = 1000  # the first exposure starts this long after the recording's first timestamp
+
+
 def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.ndarray]:
-    """Exposure starts (us) at the frame rate, 1 ms after the first timestamp, and durations."""
+    """Exposure starts (us) at the frame rate, FIRST_FRAME_US after the first timestamp, and
+    durations."""
     period = 1e6 / cfg.fps
     starts, exps = [], []
     k = 0
     while True:
         longer = (k // cfg.alternate_period) % 2 == 1
         e = int(round(exposure_us * (cfg.alternate_exposure if longer else 1.0)))
-        s = cfg.start_us + 1000 + int(round(k * period))
+        s = cfg.start_us + FIRST_FRAME_US + int(round(k * period))
         if s + e > cfg.start_us + cfg.duration_s * 1e6:
             break
         starts.append(s)
         exps.append(e)
         k += 1
     if not starts:
-        need_ms = (1000 + exposure_us) / 1000
         raise EvhdrError(
             f"a {cfg.duration_s * 1e3:g} ms recording holds no frame: the first exposure starts "
-            f"1 ms in and lasts {exposure_us / 1000:g} ms; simulate at least {need_ms:g} ms."
+            f"{FIRST_FRAME_US / 1000:g} ms in and lasts {exposure_us / 1000:g} ms; simulate at "
+            f"least {(FIRST_FRAME_US + exposure_us) / 1000:g} ms."
         )
     return np.array(starts, np.int64), np.array(exps, np.int64)
 
