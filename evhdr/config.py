@@ -95,12 +95,23 @@ class TrainConfig(BaseModel):
     w_dist: float = Field(
         1e-3,
         ge=0,
-        description="weight of Mip-NeRF 360's distortion loss (compact weights along each ray: "
+        description="weight of Mip-NeRF 360's distortion loss at frames of mean level 0.5 (see "
+        "dist_follows_level; compact weights along each ray: "
         "no fog, no floaters). Where the frames are saturated only the events shape the "
         "geometry, and without it the field put the bright wall in front of where it is. "
         "Measured at 173x130, 1500 steps, two seeds (pairs 1,2,4,8,16): desk 23.1 / 23.4 -> "
         "26.8 / 25.4 dB, studio 28.9 / 26.7 -> 28.0 / 27.1 dB; 3e-3 was worse on both, 1e-2 "
         "broke the run",
+    )
+    dist_follows_level: bool = Field(
+        True,
+        description="scale w_dist by (mean training-frame level / 0.5)^2: L_c's pull on the "
+        "geometry grows with the square of the frames' LDR level (the CRF's slope follows the "
+        "level), so at a fixed weight the distortion loss outweighs the frames of a dark "
+        "recording; 0.5 is the CRF's unit-exposure level, G(0). Measured against the fixed "
+        "weight (suite protocol, quick size, desk / studio / held-out gallery, seeds 0 and 1, "
+        "paired): under-exposed +3.67 dB (ahead in 6 of 6), over-exposed +0.19 dB, blur "
+        "+0.08 dB (2 runs)",
     )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")

@@ -9,6 +9,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -141,6 +142,12 @@ def sample_batch(
     )
 
 
+def frame_level(data: TrainData, frames: Iterable[int]) -> float:
+    """Mean LDR value (0-1) of the given frame indices over the valid pixels."""
+    idx = torch.tensor(sorted(frames))
+    return float(data.frames[idx][:, data.valid].mean())
+
+
 def read_checkpoint(path: Path, device: str | torch.device = "cpu") -> dict:
     """A checkpoint written by ``Trainer.save``; one of another model format is refused, since
     this version would misread its weights."""
@@ -181,6 +188,8 @@ class Trainer:
         self.pixels = torch.nonzero(self.data.valid.reshape(-1))[:, 0]
         self.events = event_pixels(self.data, self.pair_ids)
         self.theta = cfg.theta or self.data.theta
+        level = frame_level(self.data, train) if cfg.dist_follows_level else 0.5
+        self.w_dist = cfg.w_dist * (level / 0.5) ** 2  # see TrainConfig.dist_follows_level
         self.history: list[dict] = []
 
     # --- checkpoints -------------------------------------------------------------------
@@ -250,8 +259,8 @@ class Trainer:
         l_c = frame_loss(pred, b.target.to(dev))
         l_u = unit_exposure_loss(m.crf)
         loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
-        if cfg.w_dist > 0:
-            loss = loss + cfg.w_dist * distortion_loss(out["weights"], out["s"])
+        if self.w_dist > 0:
+            loss = loss + self.w_dist * distortion_loss(out["weights"], out["s"])
         if cfg.w_tv > 0 and hasattr(m.field, "tv_loss"):
             loss = loss + cfg.w_tv * m.field.tv_loss()
         if cfg.w_l1 > 0 and hasattr(m.field, "l1_loss"):

@@ -224,3 +224,29 @@ def test_event_share_draws_that_share_where_the_pairs_have_events(tiny_dataset):
     assert with_events(0.5) == pytest.approx(0.5 + 0.5 * uniform, abs=0.03)
     assert with_events(1.0) == 1.0
     assert with_events(0.5, events[:0]) == pytest.approx(uniform, abs=0.03)  # no events: uniform
+
+
+def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_path):
+    from evhdr.train import Trainer, frame_level
+
+    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, holdout_every=2)
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    d, train = t.data, cfg.train_frames(t.data.n_frames)
+    level = float(d.frames[list(train)][:, d.valid].mean())
+    assert 0.05 < level < 0.95
+    assert t.w_dist == pytest.approx(1e-3 * (level / 0.5) ** 2)
+    # only the training frames' valid pixels count: a white border or a white test frame
+    # must not raise the weight
+    d.valid[:4] = False
+    level = float(d.frames[list(train)][:, d.valid].mean())
+    d.frames[:, :4] = 1.0
+    test = sorted(set(range(d.n_frames)) - set(train))
+    assert test
+    d.frames[test[0]] = 1.0
+    assert frame_level(d, train) == pytest.approx(level)
+    d.frames[list(train)] *= 0.5  # half as bright: a quarter of the weight
+    assert frame_level(d, train) == pytest.approx(level / 2, rel=1e-5)
+    fixed = Trainer(
+        tiny_dataset["path"], tmp_path / "fixed", tiny_config(w_dist=1e-3, dist_follows_level=False)
+    )
+    assert fixed.w_dist == 1e-3
