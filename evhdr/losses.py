@@ -6,6 +6,8 @@ import torch
 
 from evhdr.crf import CRF
 
+UNIT_LEVEL = 0.5  # G(0), the LDR level of unit exposure: the midpoint of the pixel range
+
 
 def event_loss(
     log_r_i: torch.Tensor,
@@ -33,7 +35,7 @@ def frame_loss(pred_ldr: torch.Tensor, target_ldr: torch.Tensor) -> torch.Tensor
     return (pred_ldr - target_ldr).pow(2).mean()
 
 
-def unit_exposure_loss(crf: CRF, c0: float = 0.5) -> torch.Tensor:
+def unit_exposure_loss(crf: CRF, c0: float = UNIT_LEVEL) -> torch.Tensor:
     """L_u: (G(0) - C0)^2 per channel, C0 the midpoint of the pixel range."""
     zero = torch.zeros(1, crf.b2.shape[0], device=crf.b2.device)
     return (crf(zero) - c0).pow(2).mean()
