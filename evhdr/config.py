@@ -111,7 +111,8 @@ class TrainConfig(BaseModel):
         "recording; 0.5 is the CRF's unit-exposure level, G(0). Measured against the fixed "
         "weight (suite protocol, quick size, desk / studio / held-out gallery, seeds 0 and 1, "
         "paired): under-exposed +3.67 dB (ahead in 6 of 6), over-exposed +0.19 dB, blur "
-        "+0.08 dB (2 runs)",
+        "+0.08 dB (2 runs); but on the training benchmark (desk over-exposed, 173x130, 5 min) "
+        "27.63 dB against 29.66 for the fixed weight (one run each): turn it off to compare",
     )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
