@@ -206,6 +206,7 @@ class Trainer:
             "config": self.cfg.model_dump(),
             "dataset": self.dataset_path,
             "history": self.history,
+            "w_dist": self.w_dist,
         }
         tmp = self.out / (CHECKPOINT + ".partial")
         torch.save(state, tmp)
@@ -224,6 +225,9 @@ class Trainer:
         self.model.grid.occupied = state["grid"].to(self.device)
         self.model.use_grid = state["use_grid"]
         self.history = state.get("history", [])
+        # the weight the run was trained with: a checkpoint from before dist_follows_level
+        # has none, and was trained with the fixed weight
+        self.w_dist = state.get("w_dist", self.cfg.w_dist)
 
     # --- one step ------------------------------------------------------------------------
     def train_step(self) -> dict[str, float]:

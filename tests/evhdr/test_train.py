@@ -250,3 +250,23 @@ def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_p
         tiny_dataset["path"], tmp_path / "fixed", tiny_config(w_dist=1e-3, dist_follows_level=False)
     )
     assert fixed.w_dist == 1e-3
+
+
+def test_resumed_run_keeps_the_distortion_weight_it_was_trained_with(tiny_dataset, tmp_path):
+    from evhdr.train import Trainer
+
+    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3)
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    assert t.w_dist != pytest.approx(1e-3)  # the rule moved it, so the cases below differ
+    t.w_dist = 7e-4  # as trained by a run whose frames had another level
+    ck = t.save()
+    again = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    again.load(ck)
+    assert again.w_dist == pytest.approx(7e-4)
+    # a checkpoint from before the rule carries no weight: it was trained with the fixed one
+    state = torch.load(ck, weights_only=False)
+    del state["w_dist"]
+    torch.save(state, ck)
+    old = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    old.load(ck)
+    assert old.w_dist == pytest.approx(1e-3)
