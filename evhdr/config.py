@@ -95,8 +95,8 @@ class TrainConfig(BaseModel):
     w_dist: float = Field(
         1e-3,
         ge=0,
-        description="weight of Mip-NeRF 360's distortion loss at frames of mean level 0.5 (see "
-        "dist_follows_level; compact weights along each ray: "
+        description="weight of Mip-NeRF 360's distortion loss at frames of mean level "
+        "dist_full_level or brighter (see dist_follows_level; compact weights along each ray: "
         "no fog, no floaters). Where the frames are saturated only the events shape the "
         "geometry, and without it the field put the bright wall in front of where it is. "
         "Measured at 173x130, 1500 steps, two seeds (pairs 1,2,4,8,16): desk 23.1 / 23.4 -> "
@@ -105,14 +105,25 @@ class TrainConfig(BaseModel):
     )
     dist_follows_level: bool = Field(
         True,
-        description="scale w_dist by (mean training-frame level / 0.5)^2: L_c's pull on the "
-        "geometry grows with the square of the frames' LDR level (the CRF's slope follows the "
-        "level), so at a fixed weight the distortion loss outweighs the frames of a dark "
-        "recording; 0.5 is the CRF's unit-exposure level, G(0). Measured against the fixed "
-        "weight (suite protocol, quick size, desk / studio / held-out gallery, seeds 0 and 1, "
-        "paired): under-exposed +3.67 dB (ahead in 6 of 6), over-exposed +0.19 dB, blur "
-        "+0.08 dB (2 runs); but on the training benchmark (desk over-exposed, 173x130, 5 min) "
-        "27.63 dB against 29.66 for the fixed weight (one run each): turn it off to compare",
+        description="lower w_dist for dark frames: scale it by min(1, level / dist_full_level)^2, "
+        "level = mean LDR of the training frames. L_c's pull on the geometry grows with the "
+        "square of the frames' level (the CRF's slope follows the level), so at a fixed weight "
+        "the distortion loss outweighs the frames of a dark recording. It never raises the "
+        "weight, and leaves it whole at the level it was measured at: there, in saturated "
+        "regions, it is the geometry's only prior beside the events. Measured against the "
+        "fixed weight, under-exposed (frames' level 0.18-0.24): suite protocol (quick size, "
+        "desk / studio / held-out gallery, seeds 0 and 1, paired) +3.67 dB, ahead in 6 of 6; "
+        "173x130, 2700 steps, desk, seed 0: +1.4 dB. Its first form, (level / 0.5)^2 with no "
+        "cap, also lowered the weight of over-exposed frames (desk 173x130, level 0.452: 0.82 "
+        "of it) and lost 2.7 / 2.5 dB there at 2700 steps (seeds 0 / 1)",
+    )
+    dist_full_level: float = Field(
+        0.45,
+        gt=0,
+        le=1,
+        description="mean training-frame level (LDR, 0-1) at and above which w_dist applies "
+        "whole: the level of the over-exposed recordings w_dist was measured on (desk / studio "
+        "at 173x130: 0.45)",
     )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")

@@ -20,7 +20,7 @@ from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
 from evhdr.crf import CRF
 from evhdr.data import TrainData, frustum_aabb, load_dataset
-from evhdr.losses import UNIT_LEVEL, event_loss, frame_loss, unit_exposure_loss
+from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
 from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field
 from evhdr.rays import pixel_rays
 from evhdr.render import distortion_loss
@@ -188,8 +188,10 @@ class Trainer:
         self.pixels = torch.nonzero(self.data.valid.reshape(-1))[:, 0]
         self.events = event_pixels(self.data, self.pair_ids)
         self.theta = cfg.theta or self.data.theta
-        level = frame_level(self.data, train) if cfg.dist_follows_level else UNIT_LEVEL
-        self.w_dist = cfg.w_dist * (level / UNIT_LEVEL) ** 2  # TrainConfig.dist_follows_level
+        self.w_dist = cfg.w_dist  # TrainConfig.dist_follows_level: lowered for dark frames
+        if cfg.dist_follows_level:
+            level = frame_level(self.data, train)
+            self.w_dist *= min(1.0, level / cfg.dist_full_level) ** 2
         self.history: list[dict] = []
 
     # --- checkpoints -------------------------------------------------------------------

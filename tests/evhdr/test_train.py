@@ -229,12 +229,18 @@ def test_event_share_draws_that_share_where_the_pairs_have_events(tiny_dataset):
 def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_path):
     from evhdr.train import Trainer, frame_level
 
-    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, holdout_every=2)
-    t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
-    d, train = t.data, cfg.train_frames(t.data.n_frames)
+    def weight(**kw):
+        cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, holdout_every=2, **kw)
+        return Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+
+    t = weight(dist_full_level=0.9)
+    d, train = t.data, tiny_config(holdout_every=2).train_frames(t.data.n_frames)
     level = float(d.frames[list(train)][:, d.valid].mean())
-    assert 0.05 < level < 0.95
-    assert t.w_dist == pytest.approx(1e-3 * (level / 0.5) ** 2)
+    assert 0.05 < level < 0.9
+    assert t.w_dist == pytest.approx(1e-3 * (level / 0.9) ** 2)
+    # frames at or above the full level keep the whole weight: the rule never raises it
+    assert weight(dist_full_level=level * 0.8).w_dist == pytest.approx(1e-3)
+    assert weight(dist_full_level=level).w_dist == pytest.approx(1e-3)
     # only the training frames' valid pixels count: a white border or a white test frame
     # must not raise the weight
     d.valid[:4] = False
@@ -255,7 +261,7 @@ def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_p
 def test_resumed_run_keeps_the_distortion_weight_it_was_trained_with(tiny_dataset, tmp_path):
     from evhdr.train import Trainer
 
-    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3)
+    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, dist_full_level=0.9)
     t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
     assert t.w_dist != pytest.approx(1e-3)  # the rule moved it, so the cases below differ
     t.w_dist = 7e-4  # as trained by a run whose frames had another level
