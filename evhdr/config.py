@@ -110,20 +110,21 @@ class TrainConfig(BaseModel):
         "square of the frames' level (the CRF's slope follows the level), so at a fixed weight "
         "the distortion loss outweighs the frames of a dark recording. It never raises the "
         "weight, and leaves it whole at the level it was measured at: there, in saturated "
-        "regions, it is the geometry's only prior beside the events. Measured against the "
-        "fixed weight, under-exposed (frames' level 0.18-0.24): suite protocol (quick size, "
-        "desk / studio / held-out gallery, seeds 0 and 1, paired) +3.67 dB, ahead in 6 of 6; "
-        "173x130, 2700 steps, desk, seed 0: +1.4 dB. Its first form, (level / 0.5)^2 with no "
-        "cap, also lowered the weight of over-exposed frames (desk 173x130, level 0.452: 0.82 "
-        "of it) and lost 2.7 / 2.5 dB there at 2700 steps (seeds 0 / 1)",
+        "regions, it is the geometry's only prior beside the events. Its first form, "
+        "(level / 0.5)^2 with no cap (0.8 of this one's weight on dark frames), measured "
+        "against the fixed weight under-exposed (frames' level 0.18-0.24): suite protocol "
+        "(quick size, desk / studio / held-out gallery, seeds 0 and 1, paired) +3.67 dB, ahead "
+        "in 6 of 6; 173x130, 2700 steps, desk, seed 0: +1.4 dB. But it also lowered the weight "
+        "of over-exposed frames (desk 173x130, level 0.452: 0.82 of it) and lost 2.7 / 2.5 dB "
+        "there at 2700 steps (seeds 0 / 1), hence the cap",
     )
     dist_full_level: float = Field(
         0.45,
         gt=0,
         le=1,
         description="mean training-frame level (LDR, 0-1) at and above which w_dist applies "
-        "whole: the level of the over-exposed recordings w_dist was measured on (desk / studio "
-        "at 173x130: 0.45)",
+        "whole: about the level of the over-exposed recordings w_dist was measured on (desk at "
+        "173x130: 0.452; the suite's over-exposed recordings: 0.46-0.57)",
     )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
