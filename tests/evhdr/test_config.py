@@ -28,3 +28,9 @@ def test_overrides_are_checked_too():
     with pytest.raises(EvhdrError, match="training setting event_share"):
         load_train_config(None, event_share=-0.1)
     assert load_train_config(None, event_share=0.25).event_share == 0.25
+
+
+def test_a_zero_full_level_is_refused_before_it_divides():
+    # the distortion weight's rule divides by it (Trainer: level / dist_full_level)
+    with pytest.raises(EvhdrError, match=r"^training setting dist_full_level: .*greater than 0"):
+        load_train_config(None, dist_full_level=0.0)
