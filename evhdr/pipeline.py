@@ -209,7 +209,7 @@ class Pipeline:
         t = train(
             slice_dir / "dataset.h5", tmp, self.cfg.train, resume=resume, progress=self.progress
         )
-        return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), **t.last}
+        return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), "w_dist": t.w_dist, **t.last}
 
     def export(self, tmp: Path, slice_dir: Path, train_dir: Path) -> dict:
         from evhdr.export import load_run, render_views

@@ -45,6 +45,13 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
                 "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "
                 "hdr_psnr_raw without)</h2>" + _table(rows)
             )
+    tr = _manifest(run_dir, "train").get("info", {})
+    if tr:
+        rows = [(k, tr[k]) for k in ("steps", "elapsed_s") if k in tr]
+        if "w_dist" in tr:  # small: three significant digits, not three decimals
+            rows.append(("distortion weight used", f"{tr['w_dist']:.3g}"))
+        rows += [(f"final {k}", tr[k]) for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
+        parts.append("<h2>Training</h2>" + _table(rows))
     poses = _manifest(run_dir, "poses").get("info", {})
     if poses:
         parts.append("<h2>Pose registration</h2>" + _table(list(poses.items())))

@@ -326,7 +326,9 @@ class Trainer:
         finally:
             bar.close()
         self.save()
-        summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2), **last}
+        # w_dist: the distortion weight this run trained with (the rule's choice, not the config's)
+        summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2), "w_dist": self.w_dist}
+        summary.update(last)
         (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
         return summary
 

@@ -72,6 +72,11 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
         and "type='range'" in html
         and "data-views" in html
     )
+    # the distortion weight the run trained with (the level rule's choice) is on record
+    summary = json.loads((run / "train" / "train_summary.json").read_text())
+    info = json.loads((run / "train" / "manifest.json").read_text())["info"]
+    assert summary["w_dist"] == info["w_dist"] > 0
+    assert f"<th>distortion weight used</th><td>{info['w_dist']:.3g}</td>" in html
     assert "HDR PSNR (test views)" in output
     assert not list(run.glob(".*.partial"))
 

@@ -1,5 +1,7 @@
 """End-to-end model tests on a tiny simulated dataset (CPU, a few hundred steps)."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -276,3 +278,11 @@ def test_resumed_run_keeps_the_distortion_weight_it_was_trained_with(tiny_datase
     old = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
     old.load(ck)
     assert old.w_dist == pytest.approx(1e-3)
+
+
+def test_the_summary_records_the_distortion_weight_the_run_used(tiny_dataset, tmp_path):
+    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, dist_full_level=0.9, iters=2)
+    t = train(tiny_dataset["path"], tmp_path / "run", cfg, progress=False)
+    summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
+    assert t.w_dist < 0.9e-3  # the rule lowered it: the config's figure would be wrong here
+    assert summary["w_dist"] == pytest.approx(t.w_dist)
