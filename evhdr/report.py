@@ -48,9 +48,10 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
     tr = _manifest(run_dir, "train").get("info", {})
     if tr:
         rows = [(k, tr[k]) for k in ("steps", "elapsed_s") if k in tr]
-        if "w_dist" in tr:  # small: three significant digits, not three decimals
+        # small figures: three significant digits, not three decimals
+        if "w_dist" in tr:
             rows.append(("distortion weight used", f"{tr['w_dist']:.3g}"))
-        rows += [(f"final {k}", tr[k]) for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
+        rows += [(f"final {k}", f"{tr[k]:.3g}") for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
         parts.append("<h2>Training</h2>" + _table(rows))
     poses = _manifest(run_dir, "poses").get("info", {})
     if poses:
