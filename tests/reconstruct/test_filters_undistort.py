@@ -28,6 +28,22 @@ def test_hot_pixel_mask_finds_the_outlier():
     assert hot[3, 7] and hot.sum() == 1
 
 
+def test_hot_pixel_mask_spares_a_busy_edge():
+    """A bright edge sweeping over columns 8-9 makes those pixels fire far more than the rest
+    of the sensor, like an emitter's outline; they fire with their neighbours, so they are
+    not hot. A pixel that fires alone beside the edge still is."""
+    rng = np.random.default_rng(0)
+    n, m = 20000, 30000
+    ev = np.zeros(n + m + 3000, EVENT_DTYPE)
+    ev["x"][:n] = rng.integers(0, 20, n)
+    ev["y"][:n] = rng.integers(0, 10, n)
+    ev["x"][n : n + m] = rng.integers(8, 10, m)  # ~1500 events per edge pixel, ~100 elsewhere
+    ev["y"][n : n + m] = rng.integers(0, 10, m)
+    ev["x"][n + m :], ev["y"][n + m :] = 3, 5  # a hot pixel: ~3100 events, no busy neighbour
+    hot = hot_pixel_mask(ev, 20, 10)
+    assert hot[5, 3] and hot.sum() == 1
+
+
 def test_undistortion_matches_a_pinhole_rendering(tmp_path):
     base = dict(
         width=80,
