@@ -26,7 +26,13 @@ class SliceConfig(BaseModel):
     )
     refractory_us: int = Field(1000, ge=0, description="refractory filter period, microseconds")
     ba_window_us: int = Field(2000, gt=0, description="background-activity window, microseconds")
-    hot_pixel_sigmas: float = Field(10.0, gt=0, description="robust z-score marking hot pixels")
+    hot_pixel_sigmas: float = Field(
+        10.0,
+        gt=0,
+        description="robust z-score of a pixel's event count above which it may be hot; it is "
+        "hot only if it also fires 5x more than every other pixel within two of it (a busy "
+        "edge fires with its neighbours)",
+    )
     undistort: bool = Field(True, description="resample frames and event maps to a pinhole")
     depth_range: tuple[float, float] | None = Field(
         None, description="near, far ray distance in pose units; None = from the poses file"

@@ -77,11 +77,14 @@ def test_learned_crf_is_monotone_and_close_to_truth(full_run, tiny_dataset):
     rms = float(np.sqrt(np.mean((pred.numpy() - truth)[covered] ** 2)))
     print(f"CRF RMS error over the covered range (gamma 2.2 truth): {rms:.3f}")
     assert monotonicity(t.model.crf.curve(torch.linspace(-30, 30, 600))) == 1.0
-    # measured on this tiny run, seeds 0-2: 0.082 / 0.098 / 0.083 with half of each batch drawn
-    # where the pairs have events (the default), 0.037 / 0.044 / 0.040 with uniform draws; at
-    # the suite's size that share lowered the CRF error (docs/benchmarks.md). A decreasing or
-    # inverted CRF fails the line above and lands far above this bound.
-    assert rms < 0.10
+    # measured on this tiny run, seeds 0-2: 0.108 / 0.122 / 0.100 (HDR PSNR 18.13 / 18.00 /
+    # 18.65 dB). Before the hot-pixel mask spared busy edges (it masked 73 of this recording's
+    # 3072 pixels, all on edges), 0.082 / 0.098 / 0.083 with half of each batch drawn where the
+    # pairs have events (the default) and 0.037 / 0.044 / 0.040 with uniform draws. The draws
+    # and the edges weigh on the CRF at 240 steps; at the suite's size and in the pipeline they
+    # lowered its error (docs/benchmarks.md). A decreasing or inverted CRF fails the line above
+    # and lands far above this bound.
+    assert rms < 0.14
 
 
 def test_killed_and_resumed_run_matches_uninterrupted(tiny_dataset, tmp_path):
