@@ -39,6 +39,7 @@ def capture_cmd(
     seed: int = typer.Option(0, help="sim: random seed"),
     crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5 or smooth"),
     exposure: str | None = typer.Option(None, help="sim: exposure, e.g. 10ms (preset's if unset)"),
+    hot_pixels: int = typer.Option(0, help="sim: hot-pixel sites, single or paired (0 = none)"),
     gt: Path | None = typer.Option(None, help="sim: ground-truth folder (<output stem>_gt)"),
     serial: str | None = typer.Option(None, help="davis: the camera's serial number"),
     frame_interval: str = typer.Option("1/30s", help="davis: time between frames"),
@@ -65,6 +66,7 @@ def capture_cmd(
                 crf=crf,
                 duration_s=parse_duration_us(duration or "2s") * 1e-6,
                 exposure_us=parse_duration_us(exposure, "exposure") if exposure else None,
+                hot_pixel_sites=hot_pixels,
             )
         except ValidationError as exc:
             raise EvhdrError(_first_error(exc)) from None

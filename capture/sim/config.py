@@ -60,6 +60,14 @@ class SimConfig(BaseModel):
     theta_sigma: float = Field(0.03, ge=0, description="per-pixel threshold spread (log units)")
     refractory_us: float = Field(100.0, ge=0, description="refractory period, microseconds")
     noise_rate_hz: float = Field(0.1, ge=0, description="background activity per pixel, Hz")
+    hot_pixel_sites: int = Field(
+        0,
+        ge=0,
+        le=1000,
+        description="hot-pixel sites, each one pixel or (one in two) two adjacent pixels that "
+        "fire on their own at hot_pixel_rate_hz whatever the scene does; 0 = none",
+    )
+    hot_pixel_rate_hz: float = Field(1000.0, gt=0, description="events per second of a hot pixel")
     start_us: int = Field(1_700_000_000_000_000, ge=0, description="first timestamp, us")
     seed: int = Field(0, description="random seed; the output is deterministic for a seed")
     board: str = Field(

@@ -5,7 +5,8 @@ taken as linear in time, so crossing times are interpolated inside the render in
 pixel has its own positive and negative contrast threshold, drawn once around theta. A pixel is
 refractory for ``refractory_us`` after an event: an event that follows the pixel's previous
 crossing sooner than that is dropped (its reference level still moves, as on the sensor).
-Background-activity noise adds Poisson events of random polarity."""
+Background-activity noise adds Poisson events of random polarity, and hot pixels fire on their
+own at a high rate, one pixel or two adjacent ones at each site."""
 
 from __future__ import annotations
 
@@ -105,3 +106,31 @@ def background_activity(
     ev["y"] = rng.integers(0, h, n)
     ev["p"] = rng.choice(np.array([-1, 1], np.int8), n)
     return ev[np.argsort(ev["t"], kind="stable")]
+
+
+def hot_pixels(
+    rng: np.random.Generator,
+    w: int,
+    h: int,
+    t0_us: int,
+    t1_us: int,
+    sites: int,
+    rate_hz: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Events of ``sites`` hot-pixel sites, each a single pixel or (one in two) a pair of
+    horizontally adjacent pixels, every hot pixel firing Poisson events at ``rate_hz`` of random
+    polarity whatever the scene does. Sites lie in distinct 6 x 6 cells, at least four pixels
+    apart (at most one site per cell: ``sites`` is capped at the number of cells). Returns
+    (events sorted by time, K x 2 int (x, y) of the hot pixels)."""
+    cols, rows = w // 6, h // 6
+    cells = rng.choice(cols * rows, min(sites, cols * rows), replace=False)
+    xs = 6 * (cells % cols) + rng.integers(0, 2, len(cells))
+    ys = 6 * (cells // cols) + rng.integers(0, 2, len(cells))
+    pair = rng.random(len(cells)) < 0.5
+    xy = np.concatenate([np.stack([xs, ys], 1), np.stack([xs + 1, ys], 1)[pair]])
+    n = rng.poisson(rate_hz * (t1_us - t0_us) * 1e-6, len(xy))
+    ev = np.zeros(int(n.sum()), EVENT_DTYPE)
+    ev["t"] = rng.integers(t0_us, t1_us, len(ev))
+    ev["x"], ev["y"] = np.repeat(xy[:, 0], n), np.repeat(xy[:, 1], n)
+    ev["p"] = rng.choice(np.array([-1, 1], np.int8), len(ev))
+    return ev[np.argsort(ev["t"], kind="stable")], xy

@@ -23,7 +23,7 @@ from capture.exr import write_exr
 from capture.recording import IMU_DTYPE, Recording, channel_map
 from capture.sim.config import SimConfig
 from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table
-from capture.sim.events import EventGenerator, background_activity, log_intensity
+from capture.sim.events import EventGenerator, background_activity, hot_pixels, log_intensity
 from capture.sim.scene import Scene, build_scene
 from capture.sim.trajectory import HandheldTrajectory
 
@@ -37,6 +37,7 @@ class Simulation:
     config: SimConfig
     scene: Scene
     depth_range: tuple[float, float]  # ray distances covering the visible scene, metres
+    hot_pixels: np.ndarray  # K x 2 int (x, y) of the simulated hot pixels
 
 
 # A frame pixel integrates light over its area and its exposure: each frame averages at least
@@ -122,7 +123,17 @@ def simulate(cfg: SimConfig) -> Simulation:
         gen.step(tu, log_intensity(own_channel(render(float(ts)))))
     end_us = cfg.start_us + int(round(cfg.duration_s * 1e6))
     noise = background_activity(rng, cam.width, cam.height, cfg.start_us, end_us, cfg.noise_rate_hz)
-    events = np.concatenate([gen.events(), noise])
+    # hot pixels draw from their own stream, so that adding them changes nothing else
+    hot, hot_xy = hot_pixels(
+        np.random.default_rng([cfg.seed, 1]),
+        cam.width,
+        cam.height,
+        cfg.start_us,
+        end_us,
+        cfg.hot_pixel_sites,
+        cfg.hot_pixel_rate_hz,
+    )
+    events = np.concatenate([gen.events(), noise, hot])
     events = events[np.argsort(events["t"], kind="stable")]
 
     # frames: the mean radiance over each exposure through the CRF, noise and 8-bit quantisation
@@ -154,7 +165,7 @@ def simulate(cfg: SimConfig) -> Simulation:
     )
     d = np.concatenate(depths)
     depth_range = (float(0.8 * d.min()), float(1.1 * d.max()))
-    return Simulation(rec, cam, np.stack(poses), np.stack(hdr), cfg, scene, depth_range)
+    return Simulation(rec, cam, np.stack(poses), np.stack(hdr), cfg, scene, depth_range, hot_xy)
 
 
 def _scene(cfg: SimConfig) -> Scene:
@@ -258,6 +269,7 @@ def write_ground_truth(sim: Simulation, folder: str | Path) -> Path:
         "x_white": X_WHITE,
         "white_balance": list(WHITE_BALANCE),
         "scene_aabb": [list(v) for v in sim.scene.aabb],
+        "hot_pixels_xy": sim.hot_pixels.tolist(),
         "exposure_unit": "ln_exposure = ln(radiance * exposure seconds)",
     }
     (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
