@@ -76,3 +76,12 @@ def test_a_simulation_too_short_for_one_frame_says_how_long_to_make_it(tmp_path)
     res = runner.invoke(app, [*args, "--duration", "11ms", "--scene", "foo"])
     assert res.exit_code == 1
     assert "no built-in scene 'foo'; use one of desk, studio, gallery" in res.output
+
+
+def test_a_negative_hot_pixel_count_is_one_sentence_and_writes_nothing(tmp_path):
+    out = tmp_path / "x.aedat4"
+    args = ["capture", "--device", "sim", "--output", str(out), "--resolution", "48x36"]
+    res = runner.invoke(app, [*args, "--hot-pixels", "-2"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "hot_pixel_sites: Input should be greater than or equal to 0" in res.output
+    assert not out.exists() and not (tmp_path / "x_gt").exists()
