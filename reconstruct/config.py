@@ -30,8 +30,8 @@ class SliceConfig(BaseModel):
         10.0,
         gt=0,
         description="robust z-score of a pixel's event count above which it may be hot; it is "
-        "hot only if it also fires 5x more than every other pixel within two of it (a busy "
-        "edge fires with its neighbours)",
+        "hot only if it also fires 5x more than every pixel exactly two away (a busy edge "
+        "fires with the pixels along it; adjacent hot pixels do not shield each other)",
     )
     undistort: bool = Field(True, description="resample frames and event maps to a pinhole")
     depth_range: tuple[float, float] | None = Field(

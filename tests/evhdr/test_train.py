@@ -81,9 +81,9 @@ def test_learned_crf_is_monotone_and_close_to_truth(full_run, tiny_dataset):
     # 18.65 dB). Before the hot-pixel mask spared busy edges (it masked 73 of this recording's
     # 3072 pixels, all on edges), 0.082 / 0.098 / 0.083 with half of each batch drawn where the
     # pairs have events (the default) and 0.037 / 0.044 / 0.040 with uniform draws. The draws
-    # and the edges weigh on the CRF at 240 steps; at the suite's size and in the pipeline they
-    # lowered its error (docs/benchmarks.md). A decreasing or inverted CRF fails the line above
-    # and lands far above this bound.
+    # and the edges weigh on the CRF at 240 steps. At the suite's size the draws lowered its
+    # error; the edges raise it early on and cost 0.006 at 1200 steps (docs/benchmarks.md). A
+    # decreasing or inverted CRF fails the line above and lands far above this bound.
     assert rms < 0.14
 
 
