@@ -129,5 +129,23 @@ def devices_cmd() -> None:
         typer.echo(f"{d['name']:24s} serial {d['serial'] or '?':12s} {d['status']}")
 
 
+# settings whose flag is not the setting's name with dashes
+_FLAGS = {
+    "hot_pixel_sites": "--hot-pixels",
+    "exposure_us": "--exposure",
+    "duration_s": "--duration",
+    "width": "--resolution",
+    "height": "--resolution",
+    "frame_interval_us": "--frame-interval",
+    "ba_filter_us": "--ba-filter",
+}
+
+
 def _first_error(exc: ValidationError) -> str:
-    return f"setting {first_validation_error(exc)}."
+    """The first error, named by the flag that set it: '--flag: what is allowed (setting x).'"""
+    loc = exc.errors()[0]["loc"]
+    if not loc:
+        return f"setting {first_validation_error(exc)}."
+    name = str(loc[0])
+    where, msg = first_validation_error(exc).split(": ", 1)
+    return f"{_FLAGS.get(name, '--' + name.replace('_', '-'))}: {msg} (setting {where})."

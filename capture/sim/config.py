@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
 from capture.sim.scene import BUILT_IN
 
@@ -80,6 +80,17 @@ class SimConfig(BaseModel):
     def _scene(cls, v: str) -> str:
         if v not in BUILT_IN:
             raise ValueError(f"no built-in scene {v!r}; use one of {', '.join(BUILT_IN)}")
+        return v
+
+    @field_validator("hot_pixel_sites")
+    @classmethod
+    def _hot_pixel_sites(cls, v: int, info: ValidationInfo) -> int:
+        w, h = info.data.get("width"), info.data.get("height")
+        if w is not None and h is not None and v > (w // 6) * (h // 6):
+            raise ValueError(
+                f"at most {(w // 6) * (h // 6)} hot-pixel sites fit in {w} x {h} (one per "
+                f"6 x 6 cell), not {v}; ask for fewer"
+            )
         return v
 
     def resolved(self) -> dict:

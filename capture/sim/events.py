@@ -120,7 +120,7 @@ def hot_pixels(
     """Events of ``sites`` hot-pixel sites, each a single pixel or (one in two) a pair of
     horizontally adjacent pixels, every hot pixel firing Poisson events at ``rate_hz`` of random
     polarity whatever the scene does. Sites lie in distinct 6 x 6 cells, at least four pixels
-    apart (at most one site per cell: ``sites`` is capped at the number of cells). Returns
+    apart (at most one site per cell; SimConfig refuses more). Returns
     (events sorted by time, K x 2 int (x, y) of the hot pixels)."""
     cols, rows = w // 6, h // 6
     cells = rng.choice(cols * rows, min(sites, cols * rows), replace=False)

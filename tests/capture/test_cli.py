@@ -83,5 +83,11 @@ def test_a_negative_hot_pixel_count_is_one_sentence_and_writes_nothing(tmp_path)
     args = ["capture", "--device", "sim", "--output", str(out), "--resolution", "48x36"]
     res = runner.invoke(app, [*args, "--hot-pixels", "-2"])
     assert res.exit_code == 1 and "Traceback" not in res.output
-    assert "hot_pixel_sites: Input should be greater than or equal to 0" in res.output
+    msg = "--hot-pixels: Input should be greater than or equal to 0 (setting hot_pixel_sites)."
+    assert msg in res.output
+    assert not out.exists() and not (tmp_path / "x_gt").exists()
+    # 48 x 36 holds 8 x 6 cells of 6 x 6 pixels, one site each: more is refused, not capped
+    res = runner.invoke(app, [*args, "--hot-pixels", "49"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "--hot-pixels: at most 48 hot-pixel sites fit in 48 x 36" in res.output
     assert not out.exists() and not (tmp_path / "x_gt").exists()
