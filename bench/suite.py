@@ -1,7 +1,8 @@
 """Benchmark suite (issue 8): the paper's three kinds of data, its baselines, our evaluation.
 
     .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--seeds N]
-                                    [--scenes desk,studio] [--write-docs]
+                                    [--scenes desk,studio] [--datasets blur,...]
+                                    [--methods ours,hdrnerf,...] [--no-extras] [--write-docs]
 
 For each dataset (over-exposed, blur, under-exposed) of each scene (default desk and studio, the
 scenes the defaults were measured on; ``--scenes gallery`` runs the held-out scene) the
@@ -25,7 +26,10 @@ from luck); the recordings are the same for every seed. Tables give the mean ove
 seeds, and the leads also per seed. ``--write-docs`` writes docs/suite.json and the suite's
 section of docs/benchmarks.md from the results (nothing typed by hand); another set of scenes
 gets its own JSON (docs/suite-gallery.json) and its own block, so the main table is left as it
-was.
+was; so does another size, or a subset of the datasets or methods (``--datasets``,
+``--methods``; ``--no-extras`` skips the two extra rows), e.g. the `full` size's resolution on
+this CPU with a shorter budget: ``--size full --minutes 4 --scenes desk --methods ours,hdrnerf
+--no-extras``.
 
 Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
 
@@ -68,6 +72,7 @@ SCHEDULE = {
     "full": {},
 }
 DATASETS = ("over-exposed", "blur", "under-exposed")
+LEAD_TARGET = {"over-exposed": 5.0, "blur": 10.0, "under-exposed": 10.0}  # dB over HDR-NeRF-style
 # the frames-only methods see no events, so their pixels are drawn uniformly too
 NO_EVENTS = {"w_event": 0.0, "use_eexp": False, "event_share": 0.0}
 METHODS = {
@@ -163,6 +168,11 @@ def main() -> None:
         help=f"comma-separated built-in scenes (default {','.join(SCENES)}; held out: "
         f"{','.join(HELD_OUT)})",
     )
+    ap.add_argument("--datasets", default=",".join(DATASETS), help="a subset of the datasets")
+    ap.add_argument("--methods", default=",".join(METHODS), help="a subset of the methods")
+    ap.add_argument(
+        "--no-extras", action="store_true", help="skip the gamma-1/5 and consistency rows"
+    )
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     if args.seeds < 1:
@@ -174,6 +184,8 @@ def main() -> None:
             f"--scenes: {', '.join(unknown) or 'none given'} is not a built-in scene; use "
             f"{', '.join((*SCENES, *HELD_OUT))}."
         )
+    datasets = _subset(ap, "--datasets", args.datasets, DATASETS)
+    methods = _subset(ap, "--methods", args.methods, tuple(METHODS))
     w, h, minutes = SIZES[args.size]
     minutes = args.minutes or minutes
     torch.set_num_threads(2)
@@ -184,8 +196,8 @@ def main() -> None:
         tmp = Path(tmp)
         for seed in range(args.seeds):
             for scene in scenes:
-                for preset in DATASETS:
-                    for method in METHODS:
+                for preset in datasets:
+                    for method in methods:
                         sim = dict(scene=scene, preset=preset)
                         if method == "hdrnerf":
                             sim.update(alternate_exposure=2.0, alternate_period=2)
@@ -195,6 +207,8 @@ def main() -> None:
                         r = train_eval(ds, gt, run, minutes, method, args.size, seed)
                         rows.append({"scene": scene, "dataset": preset, "method": method, **r})
                         print(json.dumps(rows[-1]), flush=True)
+            if args.no_extras:
+                continue
             first = scenes[0]
             ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
             g = train_eval(ds, gt, tmp / f"gamma5-{seed}", minutes, "ours", args.size, seed)
@@ -204,16 +218,33 @@ def main() -> None:
             extra["quarter_exposure"].append({**q, "exposure_us": e // 4})
             print(json.dumps({"gamma5": g, "quarter_exposure": q}), flush=True)
     wall = (time.monotonic() - t0) / 60
-    out = summarise(rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes)
-    if args.write_docs:
-        (ROOT / "docs" / f"suite{_tag(scenes)}.json").write_text(to_json(out))
-        write_docs(out)
-    ours = out["mean"]["ours"]["nv_psnr"]
-    hdrn = out["mean"]["hdrnerf"]["nv_psnr"]
-    print(
-        f"RESULT ours_nv_psnr={ours:.2f} hdrnerf_nv_psnr={hdrn:.2f} lead_db={ours - hdrn:.2f} "
-        f"crf_rms={out['mean']['ours']['crf_rms']:.4f} wall_min={wall:.1f}"
+    out = summarise(
+        rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes, datasets, methods
     )
+    if args.write_docs:
+        (ROOT / "docs" / f"suite{_tag(scenes, args.size, datasets, methods)}.json").write_text(
+            to_json(out)
+        )
+        write_docs(out)
+    mean = out["mean"]
+    ours = mean.get("ours", {}).get("nv_psnr", "n/a")
+    hdrn = mean.get("hdrnerf", {}).get("nv_psnr", "n/a")
+    lead = ours - hdrn if isinstance(ours, float) and isinstance(hdrn, float) else "n/a"
+    print(
+        f"RESULT ours_nv_psnr={_f(ours)} hdrnerf_nv_psnr={_f(hdrn)} lead_db={_f(lead)} "
+        f"crf_rms={_f(mean.get('ours', {}).get('crf_rms', 'n/a'), 4)} wall_min={wall:.1f}"
+    )
+
+
+def _subset(ap, flag: str, value: str, allowed: tuple[str, ...]) -> tuple[str, ...]:
+    """A comma-separated subset of ``allowed``, in ``allowed``'s order, or one sentence."""
+    picked = [x.strip() for x in value.split(",") if x.strip()]
+    unknown = [x for x in picked if x not in allowed]
+    if unknown or not picked:
+        ap.error(
+            f"{flag}: {', '.join(unknown) or 'none given'} is not one of {', '.join(allowed)}."
+        )
+    return tuple(x for x in allowed if x in picked)
 
 
 def _recorded(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
@@ -228,26 +259,54 @@ def _mean(vals):
     return float(np.mean(v)) if v else "n/a"
 
 
-def _tag(scenes) -> str:
-    """'' for the default scenes, else '-' and their names: the JSON's and doc block's name."""
-    return "" if tuple(scenes) == SCENES else "-" + "-".join(scenes)
+def _tag(scenes, size="quick", datasets=DATASETS, methods=tuple(METHODS)) -> str:
+    """'' for the default scenes, size and sets, else '-' and the names that differ: the
+    JSON's and the doc block's name (e.g. '-gallery', '-full-desk-ours-hdrnerf')."""
+    parts = [size] if size != "quick" else []
+    for picked, every in ((scenes, SCENES), (datasets, DATASETS), (methods, tuple(METHODS))):
+        if tuple(picked) != tuple(every):
+            parts += picked
+    return "".join("-" + p for p in parts)
 
 
-def summarise(rows, extra, size, w, h, minutes, wall, seeds: int = 1, scenes=SCENES) -> dict:
+def summarise(
+    rows,
+    extra,
+    size,
+    w,
+    h,
+    minutes,
+    wall,
+    seeds: int = 1,
+    scenes=SCENES,
+    datasets=DATASETS,
+    methods=tuple(METHODS),
+) -> dict:
     keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
     table = {}
-    for d in DATASETS:
-        for m in METHODS:
+    for d in datasets:
+        for m in methods:
             sel = [r for r in rows if r["dataset"] == d and r["method"] == m]
             table[f"{d}/{m}"] = {k: _mean([r[k] for r in sel]) for k in (*keys, "crf_rms")}
     mean = {
         m: {k: _mean([r[k] for r in rows if r["method"] == m]) for k in (*keys, "crf_rms")}
-        for m in METHODS
+        for m in methods
     }
-    flag = f" --scenes {','.join(scenes)}" if _tag(scenes) else ""
+    flags = f" --minutes {minutes}" if minutes != SIZES[size][2] else ""
+    for flag, picked, every in (
+        ("scenes", scenes, SCENES),
+        ("datasets", datasets, DATASETS),
+        ("methods", methods, tuple(METHODS)),
+    ):
+        if tuple(picked) != tuple(every):
+            flags += f" --{flag} {','.join(picked)}"
+    if not extra.get("gamma5"):
+        flags += " --no-extras"
     return {
-        "command": f"python bench/suite.py --size {size} --seeds {seeds}{flag} --write-docs",
+        "command": f"python bench/suite.py --size {size} --seeds {seeds}{flags} --write-docs",
         "scenes": list(scenes),
+        "datasets": list(datasets),
+        "methods": list(methods),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
         f"{'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'no GPU'}",
         "size": {"name": size, "width": w, "height": h, "minutes_per_method": minutes},
@@ -274,10 +333,100 @@ def _f(v, digits=2):
     return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
 
 
+def _picked(out: dict) -> tuple[list, list, list]:
+    """The scenes, datasets and methods a result holds (older JSON: every one)."""
+    return (
+        out.get("scenes", list(SCENES)),
+        out.get("datasets", list(DATASETS)),
+        out.get("methods", list(METHODS)),
+    )
+
+
+def _table_lines(out: dict) -> list[str]:
+    _, datasets, methods = _picked(out)
+    lines = [
+        "| dataset | method | input PSNR | input SSIM | input LPIPS | novel PSNR | novel SSIM | "
+        "novel LPIPS | LDR PSNR | CRF RMS |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for d in datasets:
+        for m in methods:
+            r = out["table"][f"{d}/{m}"]
+            cell = {}
+            for view, tag in (("input", "in"), ("novel", "nv")):
+                paper = PAPER.get((m, view), {}).get(d)
+                for i, (key, digits) in enumerate((("psnr", 2), ("ssim", 3), ("lpips", 3))):
+                    cite = f" [{paper[i]:.{digits}f}]" if paper else ""
+                    cell[f"{tag}_{key}"] = _f(r[f"{tag}_{key}"], digits) + cite
+            lines.append(
+                f"| {d} | {METHODS[m][0]} | {cell['in_psnr']} | {cell['in_ssim']} | "
+                f"{cell['in_lpips']} | {cell['nv_psnr']} | {cell['nv_ssim']} | "
+                f"{cell['nv_lpips']} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
+            )
+    return lines
+
+
+def _target_lines(out: dict) -> list[str]:
+    """Ours against the targets per dataset; the leads only where the baselines ran."""
+    _, datasets, methods = _picked(out)
+    if "ours" not in methods:
+        return []
+    lines = ["", "Against the issue's `full`-size targets (novel views, HDR PSNR):", ""]
+    for d in datasets:
+        t = {m: out["table"][f"{d}/{m}"] for m in methods}
+        ours = t["ours"]["nv_psnr"]
+        line = f"- {d}: ours {_f(ours)} dB input {_f(t['ours']['in_psnr'])} dB (targets 29 / 30)"
+        if "hdrnerf" in t:
+            lead = ours - t["hdrnerf"]["nv_psnr"]
+            per_seed = ", ".join(f"{lead_of(out['rows'], d, k):+.2f}" for k in range(out["seeds"]))
+            line += (
+                f"; lead over HDR-NeRF-style {lead:+.2f} dB (target +{LEAD_TARGET[d]:.0f}; "
+                f"per seed {per_seed})"
+            )
+        others = [m for m in ("frames", "events") if m in t]
+        if others:
+            ahead = all(ours > t[m]["nv_psnr"] for m in others)
+            names = " and ".join(
+                {"frames": "frames-only", "events": "events-only"}[m] for m in others
+            )
+            line += f"; ahead of {names}: {'yes' if ahead else 'no'}"
+        lines.append(line + ".")
+    return lines
+
+
+def _extra_lines(out: dict) -> list[str]:
+    g, q = out["extra"]["gamma5"], out["extra"]["quarter_exposure"]
+    if not g:
+        return []
+    first = _picked(out)[0][0]
+    lines = [
+        "",
+        f"CRF on a gamma-1/5 recording ({first}, over-exposed): RMS "
+        f"{_f(_mean([x['crf_rms'] for x in g]), 4)} (target 0.02; per seed "
+        f"{', '.join(_f(x['crf_rms'], 4) for x in g)}).",
+    ]
+    base = [
+        r["nv_psnr"]
+        for r in out["rows"]
+        if (r["scene"], r["dataset"], r["method"]) == (first, "over-exposed", "ours")
+    ]
+    if base:  # the preset exposure's run is in the table only when over-exposed / ours ran
+        diff = [abs(b - x["nv_psnr"]) for b, x in zip(base, q, strict=True)]
+        lines.append(
+            f"Consistency ({first}, over-exposed, ours): novel-view HDR PSNR "
+            f"{_f(_mean(base))} dB at the preset exposure, "
+            f"{_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
+            f"({q[0]['exposure_us']} us); difference {_f(_mean(diff))} dB (target: within 1 dB; "
+            f"per seed {', '.join(_f(x) for x in diff)})."
+        )
+    return lines
+
+
 def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
     s = out["size"]
-    scenes = out.get("scenes", list(SCENES))
-    mark = f"suite{_tag(scenes)}"
+    scenes, datasets, methods = _picked(out)
+    tag = _tag(scenes, s["name"], datasets, methods)
+    mark = f"suite{tag}"
     lines = [
         f"<!-- {mark}:begin (generated by bench/suite.py --write-docs; do not edit) -->",
         f"Command: `{out['command']}`; machine: {out['machine']}; size `{s['name']}` "
@@ -287,57 +436,12 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
         f"suite {out['wall_min']} min. Figures: mean over the scene"
         f"{'s ' + ' and '.join(scenes) if len(scenes) > 1 else ' ' + scenes[0]} and the "
         "seeds; HDR = HDR-NeRF protocol after one global scale (raw figures in "
-        f"docs/suite{_tag(scenes)}.json); LDR = novel views at dt/4 and 4 dt through the "
+        f"docs/suite{tag}.json); LDR = novel views at dt/4 and 4 dt through the "
         "learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
         "",
-        "| dataset | method | input PSNR | input SSIM | input LPIPS | novel PSNR | novel SSIM | "
-        "novel LPIPS | LDR PSNR | CRF RMS |",
-        "|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for d in DATASETS:
-        for m, (name, _) in METHODS.items():
-            r = out["table"][f"{d}/{m}"]
-            cell = {}
-            for view, tag in (("input", "in"), ("novel", "nv")):
-                paper = PAPER.get((m, view), {}).get(d)
-                for i, (key, digits) in enumerate((("psnr", 2), ("ssim", 3), ("lpips", 3))):
-                    cite = f" [{paper[i]:.{digits}f}]" if paper else ""
-                    cell[f"{tag}_{key}"] = _f(r[f"{tag}_{key}"], digits) + cite
-            lines.append(
-                f"| {d} | {name} | {cell['in_psnr']} | {cell['in_ssim']} | {cell['in_lpips']} | "
-                f"{cell['nv_psnr']} | {cell['nv_ssim']} | {cell['nv_lpips']} | "
-                f"{_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
-            )
-    lines += ["", "Against the issue's `full`-size targets (novel views, HDR PSNR):", ""]
-    seeds = range(out["seeds"])
-    for d, lead_target in zip(DATASETS, (5.0, 10.0, 10.0), strict=True):
-        t = {m: out["table"][f"{d}/{m}"] for m in METHODS}
-        ours = t["ours"]["nv_psnr"]
-        lead = ours - t["hdrnerf"]["nv_psnr"]
-        per_seed = ", ".join(f"{lead_of(out['rows'], d, k):+.2f}" for k in seeds)
-        ahead = all(ours > t[m]["nv_psnr"] for m in ("frames", "events"))
-        lines.append(
-            f"- {d}: ours {_f(ours)} dB input {_f(t['ours']['in_psnr'])} dB (targets 29 / 30); "
-            f"lead over HDR-NeRF-style {lead:+.2f} dB (target +{lead_target:.0f}; per seed "
-            f"{per_seed}); ahead of frames-only and events-only: {'yes' if ahead else 'no'}."
-        )
-    g, q = out["extra"]["gamma5"], out["extra"]["quarter_exposure"]
-    base = [
-        r["nv_psnr"]
-        for r in out["rows"]
-        if (r["scene"], r["dataset"], r["method"]) == (scenes[0], "over-exposed", "ours")
-    ]
-    diff = [abs(b - x["nv_psnr"]) for b, x in zip(base, q, strict=True)]
-    lines += [
-        "",
-        f"CRF on a gamma-1/5 recording ({scenes[0]}, over-exposed): RMS "
-        f"{_f(_mean([x['crf_rms'] for x in g]), 4)} (target 0.02; per seed "
-        f"{', '.join(_f(x['crf_rms'], 4) for x in g)}).",
-        f"Consistency ({scenes[0]}, over-exposed, ours): novel-view HDR PSNR "
-        f"{_f(_mean(base))} dB at the preset exposure, "
-        f"{_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
-        f"({q[0]['exposure_us']} us); difference {_f(_mean(diff))} dB (target: within 1 dB; "
-        f"per seed {', '.join(_f(x) for x in diff)}).",
+        *_table_lines(out),
+        *_target_lines(out),
+        *_extra_lines(out),
         f"<!-- {mark}:end -->",
     ]
     text = doc.read_text()
@@ -347,8 +451,10 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
         text = text[: text.index(a)] + block + text[text.index(b) + len(b) :]
     else:
         title = "## Benchmark suite (`bench/suite.py`)"
-        if _tag(scenes):
-            title = f"### The suite on {', '.join(scenes)} (`--scenes {','.join(scenes)}`)"
+        if tag:
+            title = f"### The suite, `{out['command'].removeprefix('python bench/suite.py ')}`"
+            if _tag(scenes) == tag:  # only the scenes differ: the block's old title
+                title = f"### The suite on {', '.join(scenes)} (`--scenes {','.join(scenes)}`)"
         text += f"\n{title}\n\n" + block + "\n"
     doc.write_text(text)
 

@@ -105,9 +105,46 @@ def test_a_held_out_scene_gets_its_own_block_and_leaves_the_main_table(tmp_path)
     assert "lead over HDR-NeRF-style +2.25 dB" in block
 
 
+def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path):
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(suite.summarise(_rows(), EXTRA, "quick", 96, 72, 1.0, 60.0, seeds=2), doc)
+    before = doc.read_text()
+    pick = ("blur",), ("ours", "hdrnerf")
+    rows = [r for r in _rows(("desk",)) if (r["dataset"],) == pick[0] and r["method"] in pick[1]]
+    none = {"gamma5": [], "quarter_exposure": []}
+    out = suite.summarise(rows, none, "full", 346, 260, 4.0, 20.0, 2, ("desk",), *pick)
+    assert out["command"] == (
+        "python bench/suite.py --size full --seeds 2 --minutes 4.0 --scenes desk "
+        "--datasets blur --methods ours,hdrnerf --no-extras --write-docs"
+    )
+    suite.write_docs(out, doc)
+    suite.write_docs(out, doc)
+    text = doc.read_text()
+    assert text.startswith(before)  # the main block untouched
+    mark = "suite-full-desk-blur-ours-hdrnerf"
+    assert text.count(f"<!-- {mark}:begin") == 1 and f"docs/{mark}.json" in text
+    block = text[text.index(f"<!-- {mark}:begin") :]
+    table = [x for x in block.splitlines() if x.startswith("| blur") or x.startswith("| over")]
+    assert [x.split(" | ")[1] for x in table] == [
+        "EvHDR-NeRF (ours)",
+        "HDR-NeRF-style (frames, 2 exposures)",
+    ]
+    # desk carries the +1 dB offset: ours 25.0 / 23.0 against 21.0 / 22.5
+    assert (
+        "- blur: ours 24.00 dB" in block
+        and "+2.25 dB (target +10; per seed +4.00, +0.50)." in block
+    )
+    assert "ahead of" not in block and "gamma-1/5" not in block and "Consistency" not in block
+
+
 @pytest.mark.parametrize(
     "argv, sentence",
     [
+        (
+            ["--datasets", "blur,foggy"],
+            "--datasets: foggy is not one of over-exposed, blur, under-exposed.",
+        ),
         (["--seeds", "0"], "--seeds: train on at least one seed (e.g. --seeds 2)."),
         (
             ["--scenes", "desk,garden"],
