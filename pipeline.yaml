@@ -43,3 +43,21 @@ profiles:
     source:
       sim: {width: 173, height: 130}
     train: {minutes: 2.5, iters: 600}
+  # the default recording changed in one thing each, for the checks of docs/benchmarks.md that
+  # the quick benchmark suite makes at 96 x 72 (about 7 minutes each on a 2-core CPU)
+  gamma5:              # a gamma-1/5 camera response (the paper's Fig. 10): the learned CRF
+    name: gamma5
+    source:
+      sim: {crf: gamma5}
+  quarter-exposure:    # a quarter of the default exposure: HDR consistency across exposures
+    name: quarter-exposure
+    source:
+      sim: {exposure_us: 2500}
+  blur:                # the paper's blur dataset: long exposures, fast shaky motion
+    name: blur
+    source:
+      sim: {preset: blur}
+  under-exposed:       # the paper's under-exposed dataset: short exposures, more read noise
+    name: under-exposed
+    source:
+      sim: {preset: under-exposed}

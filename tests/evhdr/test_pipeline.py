@@ -178,3 +178,23 @@ def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
     (tmp_path / "report").mkdir()
     html = write_report(tmp_path, tmp_path / "report").read_text()
     assert "0 inter-frame pairs" in html and "median 7" in html
+
+
+def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
+    # the benchmark checks' profiles: each writes its own run folder and differs from the
+    # default in the one simulator setting its comment names (a wrong key fails on load)
+    path = Path(__file__).resolve().parents[2] / "pipeline.yaml"
+    base = load_pipeline(path).model_dump()
+    changed = {
+        "gamma5": {"crf": "gamma5"},
+        "quarter-exposure": {"exposure_us": 2500},
+        "blur": {"preset": "blur"},
+        "under-exposed": {"preset": "under-exposed"},
+    }
+    for name, sim in changed.items():
+        cfg = load_pipeline(path, name).model_dump()
+        assert cfg["name"] == name
+        assert cfg["source"]["sim"] == {**base["source"]["sim"], **sim}
+        assert {**cfg["source"], "sim": None} == {**base["source"], "sim": None}
+        for key in set(cfg) - {"name", "source"}:
+            assert cfg[key] == base[key], (name, key)
