@@ -36,7 +36,9 @@ def poses_cmd(
         f"registered {len(r.registered)} of {r.requested} frames "
         f"(reprojection {r.mean_reprojection_px:.2f} px; extraction "
         f"{t['extraction_s']:.1f} s, matching {t['matching_s']:.1f} s, mapping "
-        f"{t['mapping_s']:.1f} s); poses in {out / 'transforms.json'}"
+        f"{t['mapping_s']:.1f} s"
+        + ("" if r.images == "as recorded" else f"; on {r.images} images")
+        + f"); poses in {out / 'transforms.json'}"
     )
     if r.missing:
         typer.echo(f"warning: not registered (timestamp_us): {r.missing}")

@@ -1,6 +1,7 @@
 """Camera poses with COLMAP (pycolmap): frames picked evenly in time, undistorted, SIFT on
 the CPU, exhaustive matching (sequential for long videos), incremental mapping with the
-intrinsics held fixed. COLMAP's camera axes are OpenCV's, and its pixel convention (centres at
+intrinsics held fixed; when frames do not register, all of it once more on contrast-equalised
+(CLAHE) grey images, keeping the attempt that registers more. COLMAP's camera axes are OpenCV's, and its pixel convention (centres at
 i + 0.5) is ours, so K passes through unchanged."""
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ class PoseResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     mean_reprojection_px: float = 0.0
     features: dict[int, int] = field(default_factory=dict)
+    images: str = "as recorded"  # or "CLAHE (retry)": what COLMAP's SIFT saw
 
 
 def load_pycolmap():
@@ -74,8 +76,9 @@ def estimate_poses(
     pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
     out = Path(out)
     tmp = out.with_name(out.name + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "images").mkdir(parents=True)
+    first = out.with_name(out.name + ".partial-first")
+    for d in (tmp, first):
+        shutil.rmtree(d, ignore_errors=True)
     rec = read_aedat4(recording, need_frames=True)
     if (rec.width, rec.height) != (camera.width, camera.height):
         raise EvhdrError(
@@ -84,6 +87,7 @@ def estimate_poses(
         )
     idx = pick_frames(rec.frame_t_us, rec.frames, n_frames, skip_blurry)
     pin = camera.undistorted()
+    images: dict[str, np.ndarray] = {}
     names: dict[str, int] = {}
     exposure_of: dict[int, int] = {}
     for i in idx:
@@ -93,63 +97,34 @@ def estimate_poses(
         if camera.distorted:
             img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
         name = f"{int(rec.frame_t_us[i])}.png"
-        cv2.imwrite(str(tmp / "images" / name), img)
+        images[name] = img
         names[name] = int(rec.frame_t_us[i])
         exposure_of[int(rec.frame_t_us[i])] = int(rec.frame_exposure_us[i])
-    timings = {}
-    db = tmp / "database.db"
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"
-    reader.camera_params = f"{pin.fx},{pin.fy},{pin.cx},{pin.cy}"
-    extraction = pycolmap.FeatureExtractionOptions()
-    extraction.use_gpu = False
-    # one thread: with several (extraction or matching) the poses varied from run to run, by
-    # up to 0.01 in the transforms' entries; with one, two runs match bit for bit (2 s more)
-    extraction.num_threads = 1
-    # a DAVIS frame is 346 x 260 and often low in contrast: COLMAP's defaults are set for
-    # megapixel photos; a lower DoG peak threshold keeps enough features on small frames
-    extraction.sift.peak_threshold = 0.004
-    t0 = time.monotonic()
-    pycolmap.extract_features(
-        db,
-        tmp / "images",
-        camera_mode=pycolmap.CameraMode.SINGLE,
-        reader_options=reader,
-        extraction_options=extraction,
-        device=pycolmap.Device.cpu,
-    )
-    timings["extraction_s"] = time.monotonic() - t0
-    t0 = time.monotonic()
-    matching = pycolmap.FeatureMatchingOptions()
-    matching.use_gpu = False
-    matching.num_threads = 1  # one thread, as extraction: the same poses run after run
-    if len(idx) <= 60:
-        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
-    else:
-        pycolmap.match_sequential(db, matching_options=matching, device=pycolmap.Device.cpu)
-    timings["matching_s"] = time.monotonic() - t0
-    features = _feature_counts(db, names)
-    t0 = time.monotonic()
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.ba_refine_focal_length = False
-    opts.ba_refine_principal_point = False
-    opts.ba_refine_extra_params = False
-    opts.random_seed = 0
-    # the default 4 px outlier bound is for megapixel images; at 346 x 260 it keeps
-    # mismatches that pull the poses (pose error max 0.80-1.02% of the extent at 4 px,
-    # 0.36-0.76% at 2, over repeated runs on the default simulated recording)
-    opts.mapper.filter_max_reproj_error = 2.0
-    opts.num_threads = 2
-    (tmp / "sparse").mkdir()
-    models = pycolmap.incremental_mapping(db, tmp / "images", tmp / "sparse", opts)
-    timings["mapping_s"] = time.monotonic() - t0
-    if not models:
+    model, features, timings = _sfm(pycolmap, tmp, images, pin)
+    contrast = "as recorded"
+    if _registered(model) < len(images):
+        # Dark or flat frames: on the simulator's under-exposed recording (346 x 260, 0.6 ms,
+        # median grey 24 of 255) COLMAP registered 3 of 35 frames as recorded, and all 35 on
+        # contrast-limited equalised (CLAHE) grey images. Only a retry: on well-exposed
+        # recordings CLAHE moved the poses' error either way (rotation median 0.16 -> 0.30 deg
+        # at a quarter exposure, 0.066 -> 0.060 on gamma-1/5), so it is not the default.
+        tmp.rename(first)
+        clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
+        grey = {n: clahe.apply(_grey(img)) for n, img in images.items()}
+        model2, features2, timings2 = _sfm(pycolmap, tmp, grey, pin)
+        if _registered(model2) > _registered(model):
+            model, features, contrast = model2, features2, "CLAHE (retry)"
+            timings = {**timings2, "first_attempt_s": sum(timings.values())}
+            shutil.rmtree(first)
+        else:
+            shutil.rmtree(tmp)
+            first.rename(tmp)
+    if model is None:
         raise EvhdrError(
             f"COLMAP registered no frames of {recording} (median "
             f"{int(np.median(list(features.values()) or [0]))} SIFT features per "
             "frame); try more texture, less blur, more light or more frames."
         )
-    model = max(models.values(), key=lambda r: r.num_reg_images())
     reg = {}
     for img in model.images.values():
         if img.has_pose:
@@ -188,6 +163,7 @@ def estimate_poses(
                 "requested": len(names),
                 "mean_reprojection_px": err,
                 "timings_s": timings,
+                "images": contrast,
             },
         },
         file_paths=[f"images/{t}.png" for t in ts],
@@ -195,7 +171,76 @@ def estimate_poses(
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)
-    return PoseResult(out, len(names), [int(t) for t in ts], missing, timings, err, features)
+    return PoseResult(
+        out, len(names), [int(t) for t in ts], missing, timings, err, features, contrast
+    )
+
+
+def _grey(img: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+
+def _registered(model) -> int:
+    return 0 if model is None else model.num_reg_images()
+
+
+def _sfm(pycolmap, work: Path, images: dict[str, np.ndarray], pin: Camera):
+    """SIFT, matching and incremental mapping of ``images`` (name -> 8-bit image) in the
+    folder ``work`` -> (the model with most registered frames or None, SIFT features per
+    frame by timestamp_us, timings_s)."""
+    (work / "images").mkdir(parents=True)
+    for name, img in images.items():
+        cv2.imwrite(str(work / "images" / name), img)
+    names = {n: int(n.removesuffix(".png")) for n in images}
+    timings = {}
+    db = work / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "PINHOLE"
+    reader.camera_params = f"{pin.fx},{pin.fy},{pin.cx},{pin.cy}"
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.use_gpu = False
+    # one thread: with several (extraction or matching) the poses varied from run to run, by
+    # up to 0.01 in the transforms' entries; with one, two runs match bit for bit (2 s more)
+    extraction.num_threads = 1
+    # a DAVIS frame is 346 x 260 and often low in contrast: COLMAP's defaults are set for
+    # megapixel photos; a lower DoG peak threshold keeps enough features on small frames
+    extraction.sift.peak_threshold = 0.004
+    t0 = time.monotonic()
+    pycolmap.extract_features(
+        db,
+        work / "images",
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+    timings["extraction_s"] = time.monotonic() - t0
+    t0 = time.monotonic()
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    matching.num_threads = 1  # one thread, as extraction: the same poses run after run
+    if len(images) <= 60:
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_sequential(db, matching_options=matching, device=pycolmap.Device.cpu)
+    timings["matching_s"] = time.monotonic() - t0
+    features = _feature_counts(db, names)
+    t0 = time.monotonic()
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.ba_refine_focal_length = False
+    opts.ba_refine_principal_point = False
+    opts.ba_refine_extra_params = False
+    opts.random_seed = 0
+    # the default 4 px outlier bound is for megapixel images; at 346 x 260 it keeps
+    # mismatches that pull the poses (pose error max 0.80-1.02% of the extent at 4 px,
+    # 0.36-0.76% at 2, over repeated runs on the default simulated recording)
+    opts.mapper.filter_max_reproj_error = 2.0
+    opts.num_threads = 2
+    (work / "sparse").mkdir()
+    models = pycolmap.incremental_mapping(db, work / "images", work / "sparse", opts)
+    timings["mapping_s"] = time.monotonic() - t0
+    model = max(models.values(), key=lambda r: r.num_reg_images()) if models else None
+    return model, features, timings
 
 
 def _at_exposure_start(starts: np.ndarray, c2w: np.ndarray, exposure_of: dict) -> np.ndarray:
@@ -251,5 +296,6 @@ def write_pose_report(result: PoseResult) -> str:
             "missing": result.missing,
             "timings_s": result.timings_s,
             "mean_reprojection_px": result.mean_reprojection_px,
+            "images": result.images,
         }
     )

@@ -183,6 +183,7 @@ class Pipeline:
             "missing": r.missing,
             "timings_s": r.timings_s,
             "mean_reprojection_px": r.mean_reprojection_px,
+            "images": r.images,
         }
 
     def slice(self, tmp: Path, record_dir: Path, poses_dir: Path) -> dict:

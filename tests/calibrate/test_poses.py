@@ -47,6 +47,31 @@ def test_colmap_poses_match_ground_truth(sim346):
     assert (out / "sparse" / "model").is_dir()
     meta = json.loads((out / "transforms.json").read_text())
     assert meta["normalisation"]["scale"] == 1.0 and meta["colmap"]["registered"] == 35
+    assert meta["colmap"]["images"] == "as recorded"  # no retry where every frame registers
+
+
+def test_dark_frames_register_on_the_contrast_equalised_retry(tmp_path):
+    # under-exposed (0.6 ms, median grey about 24 of 255): as recorded, COLMAP registered 2 of
+    # these 20 frames; the CLAHE retry registers all of them
+    rec = tmp_path / "rec.aedat4"
+    record_simulation(SimConfig(preset="under-exposed", duration_s=1.0, seed=0), rec)
+    out = tmp_path / "poses"
+    camera = str(tmp_path / "rec_gt" / "transforms.json")
+    args = ["calibrate", "poses", str(rec), "--camera", camera, "--out", str(out)]
+    res = CliRunner().invoke(app, [*args, "--frames", "20"])
+    assert res.exit_code == 0, res.output
+    assert "registered 20 of 20 frames" in res.output and "on CLAHE (retry) images" in res.output
+    meta = json.loads((out / "transforms.json").read_text())
+    assert (
+        meta["colmap"]["images"] == "CLAHE (retry)"
+        and "first_attempt_s" in meta["colmap"]["timings_s"]
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["poses", "rec.aedat4", "rec_gt"]
+    est, gt = load_poses(out / "transforms.json"), load_poses(tmp_path / "rec_gt/transforms.json")
+    index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
+    a = align_poses(est.c2w, gt.c2w[[index[int(t)] for t in est.timestamps_us]])
+    print(f"rotation error median {np.median(a['rot_err_deg']):.2f} deg")
+    assert np.median(a["rot_err_deg"]) < 1.0
 
 
 def test_colmap_poses_are_the_same_run_after_run(sim346):
