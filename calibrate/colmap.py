@@ -1,12 +1,12 @@
 """Camera poses with COLMAP (pycolmap): frames picked evenly in time, undistorted, SIFT on
 the CPU, exhaustive matching (sequential for long videos), incremental mapping with the
 intrinsics held fixed; when frames do not register, all of it once more on contrast-equalised
-(CLAHE) grey images, keeping the attempt that registers more. COLMAP's camera axes are OpenCV's, and its pixel convention (centres at
-i + 0.5) is ours, so K passes through unchanged."""
+(CLAHE) grey images, keeping the attempt that registers more. COLMAP's camera axes are
+OpenCV's, and its pixel convention (centres at i + 0.5) is ours, so K passes through
+unchanged."""
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from dataclasses import dataclass, field
@@ -286,16 +286,3 @@ def _depth_range(model, reg: dict, names: dict) -> list[float]:
         dists.append(np.linalg.norm(d[fwd > 0], axis=1))
     d = np.concatenate(dists)
     return [float(0.8 * np.percentile(d, 1)), float(1.25 * np.percentile(d, 99))]
-
-
-def write_pose_report(result: PoseResult) -> str:
-    return json.dumps(
-        {
-            "registered": len(result.registered),
-            "requested": result.requested,
-            "missing": result.missing,
-            "timings_s": result.timings_s,
-            "mean_reprojection_px": result.mean_reprojection_px,
-            "images": result.images,
-        }
-    )
