@@ -263,10 +263,17 @@ def _tag(scenes, size="quick", datasets=DATASETS, methods=tuple(METHODS)) -> str
     """'' for the default scenes, size and sets, else '-' and the names that differ: the
     JSON's and the doc block's name (e.g. '-gallery', '-full-desk-ours-hdrnerf')."""
     parts = [size] if size != "quick" else []
-    for picked, every in ((scenes, SCENES), (datasets, DATASETS), (methods, tuple(METHODS))):
-        if tuple(picked) != tuple(every):
-            parts += picked
+    for _, picked in _narrowed(scenes, datasets, methods):
+        parts += picked
     return "".join("-" + p for p in parts)
+
+
+def _narrowed(scenes, datasets, methods) -> list[tuple[str, tuple]]:
+    """(flag name, picked) for each of the scenes, datasets and methods that is not the
+    default set: what the tag and the command line name."""
+    every = {"scenes": SCENES, "datasets": DATASETS, "methods": tuple(METHODS)}
+    picked = dict(zip(every, (tuple(scenes), tuple(datasets), tuple(methods)), strict=True))
+    return [(k, picked[k]) for k in every if picked[k] != every[k]]
 
 
 def summarise(
@@ -293,13 +300,8 @@ def summarise(
         for m in methods
     }
     flags = f" --minutes {minutes}" if minutes != SIZES[size][2] else ""
-    for flag, picked, every in (
-        ("scenes", scenes, SCENES),
-        ("datasets", datasets, DATASETS),
-        ("methods", methods, tuple(METHODS)),
-    ):
-        if tuple(picked) != tuple(every):
-            flags += f" --{flag} {','.join(picked)}"
+    for flag, picked in _narrowed(scenes, datasets, methods):
+        flags += f" --{flag} {','.join(picked)}"
     if not extra.get("gamma5"):
         flags += " --no-extras"
     return {

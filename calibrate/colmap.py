@@ -100,7 +100,7 @@ def estimate_poses(
         images[name] = img
         names[name] = int(rec.frame_t_us[i])
         exposure_of[int(rec.frame_t_us[i])] = int(rec.frame_exposure_us[i])
-    model, features, timings = _sfm(pycolmap, tmp, images, pin)
+    model, features, timings = _sfm(pycolmap, tmp, images, names, pin)
     contrast = "as recorded"
     if _registered(model) < len(images):
         # Dark or flat frames: on the simulator's under-exposed recording (346 x 260, 0.6 ms,
@@ -111,7 +111,7 @@ def estimate_poses(
         tmp.rename(first)
         clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
         grey = {n: clahe.apply(_grey(img)) for n, img in images.items()}
-        model2, features2, timings2 = _sfm(pycolmap, tmp, grey, pin)
+        model2, features2, timings2 = _sfm(pycolmap, tmp, grey, names, pin)
         if _registered(model2) > _registered(model):
             model, features, contrast = model2, features2, "CLAHE (retry)"
             timings = {**timings2, "first_attempt_s": sum(timings.values())}
@@ -184,14 +184,13 @@ def _registered(model) -> int:
     return 0 if model is None else model.num_reg_images()
 
 
-def _sfm(pycolmap, work: Path, images: dict[str, np.ndarray], pin: Camera):
-    """SIFT, matching and incremental mapping of ``images`` (name -> 8-bit image) in the
-    folder ``work`` -> (the model with most registered frames or None, SIFT features per
-    frame by timestamp_us, timings_s)."""
+def _sfm(pycolmap, work: Path, images: dict[str, np.ndarray], names: dict[str, int], pin: Camera):
+    """SIFT, matching and incremental mapping of ``images`` (name -> 8-bit image; ``names``:
+    name -> timestamp_us) in the folder ``work`` -> (the model with most registered frames or
+    None, SIFT features per frame by timestamp_us, timings_s)."""
     (work / "images").mkdir(parents=True)
     for name, img in images.items():
         cv2.imwrite(str(work / "images" / name), img)
-    names = {n: int(n.removesuffix(".png")) for n in images}
     timings = {}
     db = work / "database.db"
     reader = pycolmap.ImageReaderOptions()
