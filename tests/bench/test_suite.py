@@ -142,6 +142,10 @@ def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path
     "argv, sentence",
     [
         (
+            ["--methods", "ours,nerf"],
+            "--methods: nerf is not one of ours, hdrnerf, frames, events.",
+        ),
+        (
             ["--datasets", "blur,foggy"],
             "--datasets: foggy is not one of over-exposed, blur, under-exposed.",
         ),
