@@ -30,9 +30,17 @@ def event_loss(
     return (d - theta * counts).pow(2).mean()
 
 
-def frame_loss(pred_ldr: torch.Tensor, target_ldr: torch.Tensor) -> torch.Tensor:
-    """L_c: MSE between rendered and recorded LDR colour [R, 3]."""
-    return (pred_ldr - target_ldr).pow(2).mean()
+def frame_loss(
+    pred_ldr: torch.Tensor, target_ldr: torch.Tensor, clip_level: float | None = None
+) -> torch.Tensor:
+    """L_c: MSE between rendered and recorded LDR colour [R, 3]. With ``clip_level``, a
+    recorded value at or above it is clipped (saturated): it only says the pixel was at least
+    that bright, so there a prediction costs only its shortfall to the level."""
+    r = pred_ldr - target_ldr
+    if clip_level is not None:
+        clipped = target_ldr >= clip_level
+        r = torch.where(clipped, torch.clamp(pred_ldr - clip_level, max=0.0), r)
+    return r.pow(2).mean()
 
 
 def unit_exposure_loss(crf: CRF, c0: float = UNIT_LEVEL) -> torch.Tensor:

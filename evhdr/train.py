@@ -262,7 +262,7 @@ class Trainer:
         n = cfg.batch_pixels
         l_e = event_loss(lr[:n], lr[n:], b.channel.to(dev), b.counts.to(dev), self.theta)
         pred = m.ldr(lr, b.exposure_s.to(dev), b.eexp.to(dev))
-        l_c = frame_loss(pred, b.target.to(dev))
+        l_c = frame_loss(pred, b.target.to(dev), cfg.frame_clip_level)
         l_u = unit_exposure_loss(m.crf)
         loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
         if self.w_dist > 0:

@@ -6,7 +6,7 @@ import torch
 
 from calibrate.camera import Camera, camera_rays
 from evhdr.crf import CRF, monotonicity
-from evhdr.losses import event_loss, unit_exposure_loss
+from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
 from evhdr.metrics import fit_scale, hdr_metrics
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
@@ -150,3 +150,14 @@ def test_distortion_loss_matches_the_double_sum_and_punishes_spread_weights():
     surface = torch.zeros(1, 9).index_fill(1, torch.tensor([4]), 1.0)
     fog = torch.full((1, 9), 1 / 9)
     assert distortion_loss(surface, s) < 0.2 * distortion_loss(fog, s)
+
+
+def test_frame_loss_treats_a_clipped_pixel_as_a_lower_bound():
+    """A recorded 1.0 says only "at least this bright": a prediction above the clip level costs
+    nothing, one below it costs its shortfall to the level; unclipped pixels are plain MSE."""
+    target = torch.tensor([[1.0, 0.5, 1.0]])
+    pred = torch.tensor([[0.99, 0.4, 0.9]])
+    assert float(frame_loss(pred, target)) == pytest.approx((0.01**2 + 0.1**2 + 0.1**2) / 3)
+    assert float(frame_loss(pred, target, clip_level=0.98)) == pytest.approx(
+        (0.0 + 0.1**2 + 0.08**2) / 3
+    )
