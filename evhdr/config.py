@@ -92,18 +92,18 @@ class TrainConfig(BaseModel):
     )
     w_frame: float = Field(1.0, ge=0, description="weight of L_c (paper lambda_c)")
     frame_clip_level: float | None = Field(
-        0.98,
+        None,
         gt=0,
         le=1,
         description="LDR level (0-1) at or above which a recorded frame value counts as clipped: "
-        "it says only that the pixel reached the level, so L_c charges a prediction only for "
-        "falling short of it (None: plain MSE everywhere, the paper's). G approaches 1 only "
-        "asymptotically, so under plain MSE every saturated pixel kept pushing its radiance "
-        "up, against the events that are its only measure (desk over-exposed: the saturated "
-        "regions 1.57x too bright, 1.40x with the level). Measured at 173x130, 1200 steps, "
-        "seed 0, novel-view HDR PSNR, None -> 0.98: over-exposed desk 27.77 -> 29.13, studio "
-        "23.13 -> 25.15, gallery (held out) 25.31 -> 25.63; under-exposed desk 27.32 -> "
-        "27.33; blur desk 29.01 -> 28.90",
+        "it then says only that the pixel reached the level, and L_c charges a prediction "
+        "there only for falling short of it. None (default, the paper's): plain MSE "
+        "everywhere, so a saturated pixel keeps pushing its radiance up a little, as G "
+        "approaches 1 only asymptotically. Measured, novel-view HDR PSNR, seed 0, None -> "
+        "0.98: at 173x130, 1200 steps, over-exposed desk 27.77 -> 29.13, studio 23.13 -> "
+        "25.15, gallery 25.31 -> 25.63, under-exposed desk 27.32 -> 27.33, blur desk 29.01 -> "
+        "28.90; but at 346x260, 1900 steps, over-exposed desk 31.18 -> 29.63 (the saturated "
+        "regions fell short: the events under-count a lamp's step), so it is no default",
     )
     w_unit: float = Field(0.5, ge=0, description="weight of L_u (paper lambda_u)")
     w_dist: float = Field(
