@@ -20,7 +20,7 @@ from calibrate.poses import load_poses
 from capture.errors import EvhdrError
 from capture.exr import read_exr
 from evhdr.export import Run
-from evhdr.metrics import fit_scale, hdr_metrics, ldr_metrics
+from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, ldr_metrics
 
 
 def evaluate(
@@ -116,6 +116,7 @@ def evaluate(
         "views": per_view,
         "mean": mean,
         "scale": global_scale,
+        "by_level": error_by_level(np.stack(preds), np.stack(gts), global_scale),
         "alignment": {
             "scale": s,
             "rot_err_deg_max": float(a["rot_err_deg"].max()),
@@ -257,4 +258,24 @@ def to_markdown(res: dict) -> str:
     lines.append(
         "hdr_psnr: after one global scale fitted to the ground truth; hdr_psnr_raw: without."
     )
+    if res.get("by_level"):
+        lines += ["", _level_table(res["by_level"])]
     return "\n".join(lines)
+
+
+def _level_table(rows: list[dict]) -> str:
+    """Markdown for error_by_level's rows."""
+    out = [
+        "Where the error sits, by the ground truth's level (fraction of its view's maximum; "
+        "log ratio = median ln(pred / gt) after the scale: + too bright, - too dark):",
+        "",
+        "| level | pixels | share of the error | log ratio |",
+        "|---|---|---|---|",
+    ]
+    for r in rows:
+        lo, hi = r["level"]
+        out.append(
+            f"| {lo:g}-{hi:g} | {100 * r['pixels']:.1f}% | {100 * r['error']:.1f}% | "
+            f"{r['log_ratio']:+.2f} |"
+        )
+    return "\n".join(out)

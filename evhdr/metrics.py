@@ -37,6 +37,41 @@ def fit_scale(pred: np.ndarray, gt: np.ndarray) -> float:
     return float(np.exp(np.median(np.log(gt[keep]) - np.log(pred[keep]))))
 
 
+# bands of the ground truth's level, as fractions of its view's maximum (the last one closed)
+LEVEL_EDGES = (0.0, 1e-4, 1e-3, 1e-2, 0.1, 1.0)
+
+
+def error_by_level(preds: np.ndarray, gts: np.ndarray, scale: float = 1.0) -> list[dict]:
+    """Where the HDR error sits: views [V, H, W, 3] (linear; preds times ``scale``) -> one row
+    per band of LEVEL_EDGES with "pixels" (share of the values in the band), "error" (its
+    share of the tone-mapped squared error of the protocol) and "log_ratio" (median of
+    ln(pred / gt) there: + too bright, - too dark; nan where either side is 0). A field whose
+    log contrast is compressed shows + in the low bands and - in the high ones."""
+    lv, err, lr = [], [], []
+    for p, g in zip(preds * scale, gts, strict=True):
+        tp, tg = tonemap_pair(p, g)
+        m = float(g.max())
+        lv.append((g / m if m > 0 else g).ravel())
+        err.append(((tp - tg) ** 2).ravel())
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lr.append(np.where((p > 0) & (g > 0), np.log(p / g), np.nan).ravel())
+    lv, err, lr = np.concatenate(lv), np.concatenate(err), np.concatenate(lr)
+    total = float(err.sum())
+    rows = []
+    for i, (lo, hi) in enumerate(zip(LEVEL_EDGES[:-1], LEVEL_EDGES[1:], strict=True)):
+        band = (lv >= lo) & ((lv <= hi) if i == len(LEVEL_EDGES) - 2 else (lv < hi))
+        ok = band & np.isfinite(lr)
+        rows.append(
+            {
+                "level": [lo, hi],
+                "pixels": float(band.mean()),
+                "error": float(err[band].sum() / total) if total > 0 else 0.0,
+                "log_ratio": float(np.median(lr[ok])) if ok.any() else float("nan"),
+            }
+        )
+    return rows
+
+
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     if np.array_equal(a, b):
         return float("inf")

@@ -7,7 +7,7 @@ import torch
 from calibrate.camera import Camera, camera_rays
 from evhdr.crf import CRF, monotonicity
 from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
-from evhdr.metrics import fit_scale, hdr_metrics
+from evhdr.metrics import error_by_level, fit_scale, hdr_metrics
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
 
@@ -161,3 +161,21 @@ def test_frame_loss_treats_a_clipped_pixel_as_a_lower_bound():
     assert float(frame_loss(pred, target, clip_level=0.98)) == pytest.approx(
         (0.0 + 0.1**2 + 0.08**2) / 3
     )
+
+
+def test_error_by_level_finds_shadows_rendered_too_bright():
+    """A render right in the highlights and twice too bright in a dark patch: the patch's band
+    holds all the error and a log ratio of ln 2; the bright band has none and ratio 0."""
+    gt = np.ones((1, 8, 8, 3), np.float32)
+    gt[:, :4, :4] = 5e-4  # a quarter of the view at 5e-4 of the maximum
+    pred = gt.copy()
+    pred[:, :4, :4] *= 2
+    rows = {tuple(r["level"]): r for r in error_by_level(pred, gt)}
+    dark, bright = rows[(1e-4, 1e-3)], rows[(0.1, 1.0)]
+    assert dark["pixels"] == pytest.approx(0.25) and bright["pixels"] == pytest.approx(0.75)
+    assert dark["error"] == pytest.approx(1.0) and bright["error"] == 0.0
+    assert dark["log_ratio"] == pytest.approx(np.log(2)) and bright["log_ratio"] == 0.0
+    assert np.isnan(rows[(0.0, 1e-4)]["log_ratio"])  # an empty band says so
+    # one global scale moves every band's ratio by its log
+    rows2 = {tuple(r["level"]): r for r in error_by_level(pred, gt, scale=0.5)}
+    assert rows2[(0.1, 1.0)]["log_ratio"] == pytest.approx(np.log(0.5))

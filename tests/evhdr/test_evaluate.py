@@ -78,9 +78,11 @@ def test_eval_recovers_a_known_similarity_and_perfect_figures(tiny_dataset):
     assert m["ldr_psnr"] == math.inf and m["ldr_ssim"] == 1.0
     assert len([k for k in m if k.startswith("ldr_psnr_")]) == 3  # dt/4, dt, 4 dt
     assert m["crf_rms"] < 1e-9
+    assert all(r["error"] == 0.0 for r in res["by_level"])
+    assert all(r["log_ratio"] == 0.0 for r in res["by_level"] if r["pixels"] > 0)
     back = json.loads(to_json(res))  # strict JSON: inf written as a string
     assert back["mean"]["hdr_psnr"] == "inf"
-    assert "inf" in to_markdown(res)
+    assert "inf" in to_markdown(res) and "Where the error sits" in to_markdown(res)
 
 
 def test_eval_sees_a_wrong_render(tiny_dataset):
