@@ -20,7 +20,7 @@ from calibrate.poses import load_poses
 from capture.errors import EvhdrError
 from capture.exr import read_exr
 from evhdr.export import Run
-from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, ldr_metrics
+from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, ldr_metrics, signed_ratio
 
 
 def evaluate(
@@ -276,6 +276,6 @@ def _level_table(rows: list[dict]) -> str:
         lo, hi = r["level"]
         out.append(
             f"| {lo:g}-{hi:g} | {100 * r['pixels']:.1f}% | {100 * r['error']:.1f}% | "
-            f"{r['log_ratio']:+.2f} |"
+            f"{signed_ratio(r['log_ratio'])} |"
         )
     return "\n".join(out)

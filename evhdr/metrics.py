@@ -72,6 +72,11 @@ def error_by_level(preds: np.ndarray, gts: np.ndarray, scale: float = 1.0) -> li
     return rows
 
 
+def signed_ratio(v: float) -> str:
+    """A by_level log ratio as text: "+0.36" / "-0.45", "n/a" for an empty band."""
+    return f"{v:+.2f}" if np.isfinite(v) else "n/a"
+
+
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     if np.array_equal(a, b):
         return float("inf")

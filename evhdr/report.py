@@ -11,6 +11,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from evhdr.metrics import signed_ratio
+
 
 def _manifest(run_dir: Path, stage: str) -> dict:
     p = run_dir / stage / "manifest.json"
@@ -24,6 +26,21 @@ def _fmt(v) -> str:
 def _table(rows: list[tuple[str, object]]) -> str:
     body = "".join(f"<tr><th>{html.escape(k)}</th><td>{_fmt(v)}</td></tr>" for k, v in rows)
     return f"<table>{body}</table>"
+
+
+def _level_html(rows: list[dict]) -> str:
+    """The eval's by_level rows: where the HDR error sits by the ground truth's level."""
+    body = "".join(
+        f"<tr><td>{r['level'][0]:g}-{r['level'][1]:g}</td><td>{100 * r['pixels']:.1f}%</td>"
+        f"<td>{100 * r['error']:.1f}%</td><td>{signed_ratio(r['log_ratio'])}</td></tr>"
+        for r in rows
+    )
+    return (
+        "<h2>Where the error sits</h2><p>by the ground truth's level (fraction of its view's "
+        "maximum); log ratio = median ln(pred / gt) after the global scale, + too bright, "
+        "- too dark</p><table><tr><th>level</th><th>pixels</th><th>share of the error</th>"
+        f"<th>log ratio</th></tr>{body}</table>"
+    )
 
 
 def write_report(run_dir: Path, stage_dir: Path) -> Path:
@@ -45,6 +62,8 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
                 "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "
                 "hdr_psnr_raw without)</h2>" + _table(rows)
             )
+        if m.get("by_level"):
+            parts.append(_level_html(m["by_level"]))
     tr = _manifest(run_dir, "train").get("info", {})
     if tr:
         rows = [(k, tr[k]) for k in ("steps", "elapsed_s") if k in tr]

@@ -7,7 +7,7 @@ import torch
 from calibrate.camera import Camera, camera_rays
 from evhdr.crf import CRF, monotonicity
 from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
-from evhdr.metrics import error_by_level, fit_scale, hdr_metrics
+from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, signed_ratio
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
 
@@ -179,3 +179,4 @@ def test_error_by_level_finds_shadows_rendered_too_bright():
     # one global scale moves every band's ratio by its log
     rows2 = {tuple(r["level"]): r for r in error_by_level(pred, gt, scale=0.5)}
     assert rows2[(0.1, 1.0)]["log_ratio"] == pytest.approx(np.log(0.5))
+    assert signed_ratio(np.log(2)) == "+0.69" and signed_ratio(float("nan")) == "n/a"

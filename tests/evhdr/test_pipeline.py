@@ -71,7 +71,9 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
         and "Learned CRF" in html
         and "type='range'" in html
         and "data-views" in html
+        and "<h2>Where the error sits</h2>" in html
     )
+    assert len(metrics["by_level"]) == 5
     # the distortion weight the run trained with (the level rule's choice) is on record
     summary = json.loads((run / "train" / "train_summary.json").read_text())
     info = json.loads((run / "train" / "manifest.json").read_text())["info"]
