@@ -20,7 +20,15 @@ from calibrate.poses import load_poses
 from capture.errors import EvhdrError
 from capture.exr import read_exr
 from evhdr.export import Run
-from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, ldr_metrics, signed_ratio
+from evhdr.metrics import (
+    LEVEL_CAPTION,
+    LEVEL_HEADER,
+    error_by_level,
+    fit_scale,
+    hdr_metrics,
+    ldr_metrics,
+    level_cells,
+)
 
 
 def evaluate(
@@ -80,7 +88,8 @@ def evaluate(
         gts.append(ref_img)
         names.append(ts)
         dts.append(float(data.exposure_s[k]))
-    global_scale = fit_scale(np.stack(preds), np.stack(gts))
+    pred_stack, gt_stack = np.stack(preds), np.stack(gts)
+    global_scale = fit_scale(pred_stack, gt_stack)
     if exposures_s is None:
         dt = float(np.median(data.exposure_s.numpy()))
         exposures_s = [dt / 4, dt, dt * 4]
@@ -116,7 +125,7 @@ def evaluate(
         "views": per_view,
         "mean": mean,
         "scale": global_scale,
-        "by_level": error_by_level(np.stack(preds), np.stack(gts), global_scale),
+        "by_level": error_by_level(pred_stack, gt_stack, global_scale),
         "alignment": {
             "scale": s,
             "rot_err_deg_max": float(a["rot_err_deg"].max()),
@@ -265,17 +274,7 @@ def to_markdown(res: dict) -> str:
 
 def _level_table(rows: list[dict]) -> str:
     """Markdown for error_by_level's rows."""
-    out = [
-        "Where the error sits, by the ground truth's level (fraction of its view's maximum; "
-        "log ratio = median ln(pred / gt) after the scale: + too bright, - too dark):",
-        "",
-        "| level | pixels | share of the error | log ratio |",
-        "|---|---|---|---|",
-    ]
-    for r in rows:
-        lo, hi = r["level"]
-        out.append(
-            f"| {lo:g}-{hi:g} | {100 * r['pixels']:.1f}% | {100 * r['error']:.1f}% | "
-            f"{signed_ratio(r['log_ratio'])} |"
-        )
+    out = [f"Where the error sits, {LEVEL_CAPTION}:", "", "| " + " | ".join(LEVEL_HEADER) + " |"]
+    out.append("|---" * len(LEVEL_HEADER) + "|")
+    out += ["| " + " | ".join(level_cells(r)) + " |" for r in rows]
     return "\n".join(out)

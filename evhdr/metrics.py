@@ -77,6 +77,24 @@ def signed_ratio(v: float) -> str:
     return f"{v:+.2f}" if np.isfinite(v) else "n/a"
 
 
+LEVEL_CAPTION = (
+    "by the ground truth's level (fraction of its view's maximum); log ratio = median "
+    "ln(pred / gt) after the global scale: + too bright, - too dark"
+)
+LEVEL_HEADER = ("level", "pixels", "share of the error", "log ratio")
+
+
+def level_cells(row: dict) -> tuple[str, str, str, str]:
+    """One error_by_level row as the text of LEVEL_HEADER's four columns."""
+    lo, hi = row["level"]
+    return (
+        f"{lo:g}-{hi:g}",
+        f"{100 * row['pixels']:.1f}%",
+        f"{100 * row['error']:.1f}%",
+        signed_ratio(row["log_ratio"]),
+    )
+
+
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     if np.array_equal(a, b):
         return float("inf")

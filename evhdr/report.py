@@ -11,7 +11,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from evhdr.metrics import signed_ratio
+from evhdr.metrics import LEVEL_CAPTION, LEVEL_HEADER, level_cells
 
 
 def _manifest(run_dir: Path, stage: str) -> dict:
@@ -30,16 +30,13 @@ def _table(rows: list[tuple[str, object]]) -> str:
 
 def _level_html(rows: list[dict]) -> str:
     """The eval's by_level rows: where the HDR error sits by the ground truth's level."""
+    head = "".join(f"<th>{h}</th>" for h in LEVEL_HEADER)
     body = "".join(
-        f"<tr><td>{r['level'][0]:g}-{r['level'][1]:g}</td><td>{100 * r['pixels']:.1f}%</td>"
-        f"<td>{100 * r['error']:.1f}%</td><td>{signed_ratio(r['log_ratio'])}</td></tr>"
-        for r in rows
+        "<tr>" + "".join(f"<td>{c}</td>" for c in level_cells(r)) + "</tr>" for r in rows
     )
     return (
-        "<h2>Where the error sits</h2><p>by the ground truth's level (fraction of its view's "
-        "maximum); log ratio = median ln(pred / gt) after the global scale, + too bright, "
-        "- too dark</p><table><tr><th>level</th><th>pixels</th><th>share of the error</th>"
-        f"<th>log ratio</th></tr>{body}</table>"
+        f"<h2>Where the error sits</h2><p>{html.escape(LEVEL_CAPTION)}</p>"
+        f"<table><tr>{head}</tr>{body}</table>"
     )
 
 
