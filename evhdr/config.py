@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
 from capture.errors import EvhdrError, first_validation_error
 
@@ -62,6 +62,15 @@ class TrainConfig(BaseModel):
         "6 runs, the same protocol) it did not carry over: -0.12 dB against 0, CRF error "
         "0.039 against 0.032",
     )
+    event_share_unbiased: bool = Field(
+        False,
+        description="weigh each L_e sample by the inverse of how much event_share raised its "
+        "chance to be drawn (train.draw_weights), so the loss is a uniform draw's mean: the "
+        "preference then places edges without tilting the fit towards larger changes. With "
+        "event_expected and frame_clip_level 0.98, desk, seed 0, novel-view HDR PSNR against "
+        "the defaults: over-exposed 27.77 -> 28.29 (173x130, 1200 steps), 31.18 -> 31.49 "
+        "(346x260, 1900 steps); under-exposed 27.36 -> 27.18 (173x130); not yet a default",
+    )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
         None,
@@ -84,6 +93,17 @@ class TrainConfig(BaseModel):
     )
     theta: float | None = Field(None, gt=0, description="contrast threshold; None = dataset's")
     w_event: float = Field(1.0, ge=0, description="weight of L_e")
+    event_expected: bool = Field(
+        False,
+        description="L_e compares theta x count with the mean count a change would give "
+        "(losses.expected_event_change: a pixel's reference level at an unknown offset within "
+        "+-theta) instead of with the change itself. The plain loss reads a change below one "
+        "threshold as about half of itself and a larger one as half a threshold short, which "
+        "compresses a dark recording's log contrast. Measured, novel-view HDR PSNR, desk, seed "
+        "0, off -> on: under-exposed 27.36 -> 28.18 (173x130, 1200 steps) and 24.75 -> 26.46 "
+        "(346x260, 1900 steps); but over-exposed 27.77 -> 25.29 (173x130): the saturated "
+        "regions, which only the events place, came out brighter still; so it is no default",
+    )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
         description="L_e's weight ramps from 0 at the first step to w_event at the second: the "
@@ -158,6 +178,16 @@ class TrainConfig(BaseModel):
     def _occupancy(cls, v: int) -> int:
         if 0 < v < 8:
             raise ValueError("use 0 (off) or a resolution of at least 8")
+        return v
+
+    @field_validator("event_share_unbiased")
+    @classmethod
+    def _unbiased(cls, v: bool, info: ValidationInfo) -> bool:
+        if v and info.data.get("event_share", 0.0) >= 1:
+            raise ValueError(
+                "needs event_share below 1 (a draw of event pixels only has no zero-count "
+                "samples to weigh)"
+            )
         return v
 
     @property

@@ -15,6 +15,8 @@ def event_loss(
     channel: torch.Tensor,
     counts: torch.Tensor,
     theta: float,
+    expected_count: bool = False,
+    weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_e: (ln R_j - ln R_i - theta * count)^2 on each pixel's own Bayer channel, in
     log-radiance units, as the brief states it ("accumulated events supervise the
@@ -24,10 +26,25 @@ def event_loss(
     pixels of 4 training views: desk 22.49 vs 21.11 dB, studio 23.63 vs 23.72 dB).
     log_r_* [B, 3] rendered log radiance from the two poses, channel [B] (0 R, 1 G, 2 B),
     counts [B] signed event counts. Zero-count pixels are supervised too (unlike the authors'
-    code, which masks them out): no event says the log radiance moved by less than theta."""
+    code, which masks them out): no event says the log radiance moved by less than theta.
+    With ``expected_count``, theta x count is compared with ``expected_event_change(d)``
+    instead of the rendered change d itself; ``weight`` [B] weighs each sample (see
+    ``train.draw_weights``)."""
     rows = torch.arange(log_r_i.shape[0], device=log_r_i.device)
     d = log_r_j[rows, channel] - log_r_i[rows, channel]
-    return (d - theta * counts).pow(2).mean()
+    if expected_count:
+        d = expected_event_change(d, theta)
+    r2 = (d - theta * counts).pow(2)
+    return (r2 if weight is None else weight * r2).mean()
+
+
+def expected_event_change(d: torch.Tensor, theta: float) -> torch.Tensor:
+    """theta x the mean signed event count of a pixel whose log radiance moves by d (log
+    units) over a window, when its reference level sits at an offset uniform within
+    +-theta at the window's start: d / 2 for |d| < theta, d -+ theta / 2 beyond. A change
+    below one threshold shows only when the offset lies near one, and a larger change loses
+    half a threshold on average. Shapes as d's."""
+    return d - torch.sign(d) * torch.clamp(d.abs(), max=theta) / 2
 
 
 def frame_loss(

@@ -142,6 +142,17 @@ def sample_batch(
     )
 
 
+def draw_weights(counts: torch.Tensor, event_share: float, event_fraction: float) -> torch.Tensor:
+    """[B] weights that undo ``sample_batch``'s preference for pixels with events: a sample's
+    chance to be drawn is (1 - event_share) + event_share / event_fraction where its count is
+    nonzero, and 1 - event_share where it is zero (relative to a uniform draw), so weighing by
+    its inverse gives L_e's mean as a uniform draw would, while edges are still drawn often.
+    ``event_fraction``: the share of the training (pair, pixel) samples that have events."""
+    if event_fraction <= 0:
+        return torch.ones_like(counts)
+    return 1.0 / ((1 - event_share) + event_share * (counts != 0).float() / event_fraction)
+
+
 def frame_level(data: TrainData, frames: Iterable[int]) -> float:
     """Mean LDR value (0-1) of the given frame indices over the valid pixels."""
     idx = torch.tensor(sorted(frames))
@@ -187,6 +198,7 @@ class Trainer:
         self.pair_ids = torch.tensor(keep)
         self.pixels = torch.nonzero(self.data.valid.reshape(-1))[:, 0]
         self.events = event_pixels(self.data, self.pair_ids)
+        self.event_fraction = len(self.events) / (len(self.pair_ids) * len(self.pixels))
         self.theta = cfg.theta or self.data.theta
         self.w_dist = cfg.w_dist  # TrainConfig.dist_follows_level: lowered for dark frames
         if cfg.dist_follows_level:
@@ -260,7 +272,12 @@ class Trainer:
         out = m.render_rays(b.o.to(dev), b.d.to(dev), generator=g)
         lr = out["log_radiance"]
         n = cfg.batch_pixels
-        l_e = event_loss(lr[:n], lr[n:], b.channel.to(dev), b.counts.to(dev), self.theta)
+        w_e = None
+        if cfg.event_share_unbiased:
+            w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
+        l_e = event_loss(
+            lr[:n], lr[n:], b.channel.to(dev), b.counts.to(dev), self.theta, cfg.event_expected, w_e
+        )
         pred = m.ldr(lr, b.exposure_s.to(dev), b.eexp.to(dev))
         l_c = frame_loss(pred, b.target.to(dev), cfg.frame_clip_level)
         l_u = unit_exposure_loss(m.crf)

@@ -34,3 +34,12 @@ def test_a_zero_full_level_is_refused_before_it_divides():
     # the distortion weight's rule divides by it (Trainer: level / dist_full_level)
     with pytest.raises(EvhdrError, match=r"^training setting dist_full_level: .*greater than 0"):
         load_train_config(None, dist_full_level=0.0)
+
+
+def test_unbiased_draws_need_some_uniform_draws():
+    # draw_weights divides by 1 - event_share where a sample has no event
+    with pytest.raises(
+        EvhdrError, match=r"^training setting event_share_unbiased: needs event_share below 1"
+    ):
+        load_train_config(None, event_share=1.0, event_share_unbiased=True)
+    assert load_train_config(None, event_share=0.5, event_share_unbiased=True).event_share_unbiased

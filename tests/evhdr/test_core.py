@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from calibrate.camera import Camera, camera_rays
+from capture.sim.events import EventGenerator
 from evhdr.crf import CRF, monotonicity
-from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
+from evhdr.losses import event_loss, expected_event_change, frame_loss, unit_exposure_loss
 from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, signed_ratio
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
@@ -96,6 +97,28 @@ def test_event_loss_uses_each_pixels_bayer_channel():
     wrong = torch.tensor([1, 0])
     # in log-radiance units: each pixel is off by one threshold, 0.3
     assert float(event_loss(li, lj, wrong, counts, 0.3)) == pytest.approx(0.09)
+
+
+def test_expected_event_change_matches_the_simulators_pixels():
+    """A pixel whose reference level sits at an offset uniform within +-theta fires on average
+    expected_event_change(d) / theta events for a change d: checked against the simulator's
+    event generator (no threshold spread, no refractory period)."""
+    theta, n = 0.3, 200_000
+    rng = np.random.default_rng(0)
+    for d in (0.05, 0.15, 0.29, 0.45, 1.0, -0.2, -0.75):
+        log0 = np.zeros((1, n))
+        gen = EventGenerator(log0, 0.0, rng, theta=theta, theta_sigma=0.0, refractory_us=0.0)
+        gen.ref = rng.uniform(-theta, theta, n)  # log0 - ref: the offset, uniform in +-theta
+        gen.step(1000.0, log0 + d)
+        ev = gen.events()
+        mean = theta * float(ev["p"].astype(np.int64).sum()) / n
+        want = float(expected_event_change(torch.tensor(d), theta))
+        assert mean == pytest.approx(want, abs=0.005), d
+    # the loss takes it when asked: a change of 0.2 with no event costs (0.2 / 2)^2, not 0.2^2
+    li, lj = torch.zeros(1, 3), torch.full((1, 3), 0.2)
+    ch, zero = torch.tensor([1]), torch.zeros(1)
+    assert float(event_loss(li, lj, ch, zero, theta)) == pytest.approx(0.04)
+    assert float(event_loss(li, lj, ch, zero, theta, expected_count=True)) == pytest.approx(0.01)
 
 
 def test_hdr_metrics_scale_fit_and_identity():

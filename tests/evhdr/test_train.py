@@ -231,6 +231,30 @@ def test_event_share_draws_that_share_where_the_pairs_have_events(tiny_dataset):
     assert with_events(0.5, events[:0]) == pytest.approx(uniform, abs=0.03)  # no events: uniform
 
 
+def test_draw_weights_give_event_loss_a_uniform_draws_mean(tiny_dataset):
+    from evhdr.data import load_dataset
+    from evhdr.train import draw_weights, event_pixels, sample_batch
+
+    data = load_dataset(tiny_dataset["path"])
+    pair_ids = torch.arange(len(data.pairs))
+    pixels = torch.nonzero(data.valid.reshape(-1))[:, 0]
+    events = event_pixels(data, pair_ids)
+    fraction = len(events) / (len(pair_ids) * len(pixels))
+
+    def batch(share: float) -> torch.Tensor:
+        g = torch.Generator().manual_seed(1)
+        return sample_batch(data, pair_ids, pixels, events, 40_000, share, g, False).counts
+
+    # the mean squared count, a stand-in for L_e at a flat field: a draw of half event pixels
+    # overstates it; weighed, it is the uniform draw's
+    uniform = float(batch(0.0).pow(2).mean())
+    c = batch(0.5)
+    assert float(c.pow(2).mean()) > 1.5 * uniform
+    weighted = float((draw_weights(c, 0.5, fraction) * c.pow(2)).mean())
+    assert weighted == pytest.approx(uniform, rel=0.1)
+    assert torch.all(draw_weights(c, 0.5, 0.0) == 1)  # no events: drawn uniformly, weight 1
+
+
 def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_path):
     from evhdr.train import Trainer, frame_level
 
