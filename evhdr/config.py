@@ -68,8 +68,9 @@ class TrainConfig(BaseModel):
         "chance to be drawn (train.draw_weights), so the loss is a uniform draw's mean: the "
         "preference then places edges without tilting the fit towards larger changes. With "
         "event_expected and frame_clip_level 0.98, desk, seed 0, novel-view HDR PSNR against "
-        "the defaults: over-exposed 27.77 -> 28.29 (173x130, 1200 steps), 31.18 -> 31.49 "
-        "(346x260, 1900 steps); under-exposed 27.36 -> 27.18 (173x130); not yet a default",
+        "the defaults: over-exposed 27.77 -> 28.29 (173x130, 1200 steps), 31.20 -> 31.49 "
+        "(346x260, 1900 steps), studio 23.11 -> 25.39 (173x130); under-exposed 27.36 -> "
+        "27.18 and 24.75 -> 26.22; not yet a default (not run on gallery or on blur)",
     )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
@@ -101,8 +102,9 @@ class TrainConfig(BaseModel):
         "threshold as about half of itself and a larger one as half a threshold short, which "
         "compresses a dark recording's log contrast. Measured, novel-view HDR PSNR, desk, seed "
         "0, off -> on: under-exposed 27.36 -> 28.18 (173x130, 1200 steps) and 24.75 -> 26.46 "
-        "(346x260, 1900 steps); but over-exposed 27.77 -> 25.29 (173x130): the saturated "
-        "regions, which only the events place, came out brighter still; so it is no default",
+        "(346x260, 1900 steps), blur 29.00 -> 30.35 (173x130); but under-exposed studio 27.77 "
+        "-> 27.66 and over-exposed desk 27.77 -> 25.29 (173x130): its saturated regions, "
+        "which only the events place, came out brighter still; so it is no default",
     )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
