@@ -70,7 +70,8 @@ class TrainConfig(BaseModel):
         "event_expected and frame_clip_level 0.98, desk, seed 0, novel-view HDR PSNR against "
         "the defaults: over-exposed 27.77 -> 28.29 (173x130, 1200 steps), 31.20 -> 31.49 "
         "(346x260, 1900 steps), studio 23.11 -> 25.39 (173x130); under-exposed 27.36 -> "
-        "27.18 and 24.75 -> 26.22; not yet a default (not run on gallery or on blur)",
+        "27.18 and 24.75 -> 26.22; not yet a default (not run on gallery, blur or "
+        "under-exposed studio)",
     )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
