@@ -29,7 +29,10 @@ gets its own JSON (docs/suite-gallery.json) and its own block, so the main table
 was; so does another size, or a subset of the datasets or methods (``--datasets``,
 ``--methods``; ``--no-extras`` skips the two extra rows), e.g. the `full` size's resolution on
 this CPU with a shorter budget: ``--size full --minutes 4 --scenes desk --methods ours,hdrnerf
---no-extras``.
+--no-extras``. ``--set KEY=VALUE`` (repeatable) adds the method `candidate`: ours with those
+training settings changed, trained beside ours on the same recordings and seeds, so that a
+setting is measured before it becomes a default (e.g. ``--methods ours --set
+event_expected=true --no-extras``); its table says by how much it moves ours, per seed.
 
 Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
 
@@ -45,11 +48,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import yaml
 
+from capture.errors import EvhdrError
 from capture.sim.config import SimConfig
 from capture.sim.record import record_simulation
 from capture.sim.scene import HELD_OUT, SCENES
-from evhdr.config import TrainConfig
+from evhdr.config import TrainConfig, load_train_config
 from evhdr.evaluate import evaluate, to_json
 from evhdr.export import load_run
 from evhdr.train import Trainer
@@ -92,6 +97,7 @@ METHODS = {
         },
     ),
 }
+CANDIDATE = "candidate"  # ours with the --set settings; never in the default set of methods
 PAPER = {  # EvHDR-NeRF's Tables 1 and 2 (PSNR, SSIM, LPIPS), on the paper's own data
     ("ours", "input"): {
         "over-exposed": (28.95, 0.9162, 0.0586),
@@ -135,10 +141,35 @@ def record(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
     return folder / "ds.h5", gt
 
 
+def parse_settings(items: list[str]) -> dict:
+    """``--set`` KEY=VALUE items -> training settings (values read as YAML), checked by
+    TrainConfig; EvhdrError with one sentence for a bad one."""
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key.strip() not in TrainConfig.model_fields:
+            raise EvhdrError(
+                f"--set {item}: not a training setting; give KEY=VALUE with KEY a field of "
+                "evhdr.config.TrainConfig (e.g. --set event_expected=true)."
+            )
+        out[key.strip()] = yaml.safe_load(value)
+    load_train_config(None, **out)  # one sentence for a value the setting does not take
+    return out
+
+
 def train_eval(
-    ds: Path, gt: Path, out: Path, minutes: float, method: str, size: str = "quick", seed: int = 0
+    ds: Path,
+    gt: Path,
+    out: Path,
+    minutes: float,
+    method: str,
+    size: str = "quick",
+    seed: int = 0,
+    settings: dict | None = None,
 ) -> dict:
-    kw = {**SCHEDULE[size], **METHODS[method][1]}
+    """Train ``method`` (``CANDIDATE``: ours with ``settings``) and evaluate it."""
+    given = (settings or {}) if method == CANDIDATE else METHODS[method][1]
+    kw = {**SCHEDULE[size], **given}
     cfg = TrainConfig(holdout_every=2, iters=1_000_000, minutes=minutes, threads=2, seed=seed, **kw)
     t = Trainer(ds, out, cfg)
     t.fit(progress=False)
@@ -173,6 +204,13 @@ def main() -> None:
     ap.add_argument(
         "--no-extras", action="store_true", help="skip the gamma-1/5 and consistency rows"
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"a training setting for the method '{CANDIDATE}', ours with it changed (repeatable)",
+    )
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args()
     if args.seeds < 1:
@@ -186,6 +224,14 @@ def main() -> None:
         )
     datasets = _subset(ap, "--datasets", args.datasets, DATASETS)
     methods = _subset(ap, "--methods", args.methods, tuple(METHODS))
+    try:
+        settings = parse_settings(args.set)
+    except EvhdrError as exc:
+        ap.error(str(exc))
+    if settings and "ours" not in methods:
+        ap.error(f"--set: the {CANDIDATE} is measured against ours; keep ours in --methods.")
+    if settings:
+        methods = (*methods, CANDIDATE)
     w, h, minutes = SIZES[args.size]
     minutes = args.minutes or minutes
     torch.set_num_threads(2)
@@ -204,7 +250,7 @@ def main() -> None:
                         key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
                         ds, gt = _recorded(tmp / key, w, h, **sim)
                         run = tmp / f"{key}-{method}-{seed}"
-                        r = train_eval(ds, gt, run, minutes, method, args.size, seed)
+                        r = train_eval(ds, gt, run, minutes, method, args.size, seed, settings)
                         rows.append({"scene": scene, "dataset": preset, "method": method, **r})
                         print(json.dumps(rows[-1]), flush=True)
             if args.no_extras:
@@ -219,12 +265,11 @@ def main() -> None:
             print(json.dumps({"gamma5": g, "quarter_exposure": q}), flush=True)
     wall = (time.monotonic() - t0) / 60
     out = summarise(
-        rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes, datasets, methods
+        rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes, datasets, methods, args.set
     )
     if args.write_docs:
-        (ROOT / "docs" / f"suite{_tag(scenes, args.size, datasets, methods)}.json").write_text(
-            to_json(out)
-        )
+        tag = _tag(scenes, args.size, datasets, methods, args.set)
+        (ROOT / "docs" / f"suite{tag}.json").write_text(to_json(out))
         write_docs(out)
     mean = out["mean"]
     ours = mean.get("ours", {}).get("nv_psnr", "n/a")
@@ -259,12 +304,15 @@ def _mean(vals):
     return float(np.mean(v)) if v else "n/a"
 
 
-def _tag(scenes, size="quick", datasets=DATASETS, methods=tuple(METHODS)) -> str:
+def _tag(scenes, size="quick", datasets=DATASETS, methods=tuple(METHODS), settings=()) -> str:
     """'' for the default scenes, size and sets, else '-' and the names that differ: the
-    JSON's and the doc block's name (e.g. '-gallery', '-full-desk-ours-hdrnerf')."""
+    JSON's and the doc block's name (e.g. '-gallery', '-full-desk-ours-hdrnerf'; with --set,
+    '-set-' and the settings' names)."""
     parts = [size] if size != "quick" else []
     for _, picked in _narrowed(scenes, datasets, methods):
         parts += picked
+    if CANDIDATE in methods:
+        parts += ["set", *(x.partition("=")[0] for x in settings)]
     return "".join("-" + p for p in parts)
 
 
@@ -272,7 +320,8 @@ def _narrowed(scenes, datasets, methods) -> list[tuple[str, tuple]]:
     """(flag name, picked) for each of the scenes, datasets and methods that is not the
     default set: what the tag and the command line name."""
     every = {"scenes": SCENES, "datasets": DATASETS, "methods": tuple(METHODS)}
-    picked = dict(zip(every, (tuple(scenes), tuple(datasets), tuple(methods)), strict=True))
+    methods = tuple(m for m in methods if m != CANDIDATE)  # named by --set, not --methods
+    picked = dict(zip(every, (tuple(scenes), tuple(datasets), methods), strict=True))
     return [(k, picked[k]) for k in every if picked[k] != every[k]]
 
 
@@ -288,6 +337,7 @@ def summarise(
     scenes=SCENES,
     datasets=DATASETS,
     methods=tuple(METHODS),
+    settings=(),
 ) -> dict:
     keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
     table = {}
@@ -304,11 +354,13 @@ def summarise(
         flags += f" --{flag} {','.join(picked)}"
     if not extra.get("gamma5"):
         flags += " --no-extras"
+    flags += "".join(f" --set {x}" for x in settings)
     return {
         "command": f"python bench/suite.py --size {size} --seeds {seeds}{flags} --write-docs",
         "scenes": list(scenes),
         "datasets": list(datasets),
         "methods": list(methods),
+        "settings": list(settings),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
         f"{'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'no GPU'}",
         "size": {"name": size, "width": w, "height": h, "minutes_per_method": minutes},
@@ -321,18 +373,25 @@ def summarise(
     }
 
 
-def lead_of(rows: list[dict], dataset: str, seed: int) -> float:
-    """Ours minus HDR-NeRF-style, novel-view HDR PSNR, mean over the scenes, for one seed."""
+def lead_of(rows: list[dict], dataset: str, seed: int, of="ours", over="hdrnerf") -> float:
+    """``of`` minus ``over`` (default ours minus HDR-NeRF-style), novel-view HDR PSNR, mean
+    over the scenes, for one seed."""
 
     def nv(method: str) -> float:
         sel = [r for r in rows if (r["dataset"], r["method"], r["seed"]) == (dataset, method, seed)]
         return float(np.mean([r["nv_psnr"] for r in sel]))
 
-    return nv("ours") - nv("hdrnerf")
+    return nv(of) - nv(over)
 
 
 def _f(v, digits=2):
     return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
+
+
+def _label(out: dict, method: str) -> str:
+    if method == CANDIDATE:
+        return "ours with " + ", ".join(out["settings"])
+    return METHODS[method][0]
 
 
 def _picked(out: dict) -> tuple[list, list, list]:
@@ -361,7 +420,7 @@ def _table_lines(out: dict) -> list[str]:
                     cite = f" [{paper[i]:.{digits}f}]" if paper else ""
                     cell[f"{tag}_{key}"] = _f(r[f"{tag}_{key}"], digits) + cite
             lines.append(
-                f"| {d} | {METHODS[m][0]} | {cell['in_psnr']} | {cell['in_ssim']} | "
+                f"| {d} | {_label(out, m)} | {cell['in_psnr']} | {cell['in_ssim']} | "
                 f"{cell['in_lpips']} | {cell['nv_psnr']} | {cell['nv_ssim']} | "
                 f"{cell['nv_lpips']} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
             )
@@ -392,6 +451,15 @@ def _target_lines(out: dict) -> list[str]:
                 {"frames": "frames-only", "events": "events-only"}[m] for m in others
             )
             line += f"; ahead of {names}: {'yes' if ahead else 'no'}"
+        if CANDIDATE in t:
+            moved = t[CANDIDATE]["nv_psnr"] - ours
+            per_seed = ", ".join(
+                f"{lead_of(out['rows'], d, k, CANDIDATE, 'ours'):+.2f}" for k in range(out["seeds"])
+            )
+            line += (
+                f"; with {', '.join(out['settings'])}: {_f(t[CANDIDATE]['nv_psnr'])} dB, "
+                f"{moved:+.2f} dB (per seed {per_seed})"
+            )
         lines.append(line + ".")
     return lines
 
@@ -427,7 +495,7 @@ def _extra_lines(out: dict) -> list[str]:
 def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
     s = out["size"]
     scenes, datasets, methods = _picked(out)
-    tag = _tag(scenes, s["name"], datasets, methods)
+    tag = _tag(scenes, s["name"], datasets, methods, out.get("settings", ()))
     mark = f"suite{tag}"
     lines = [
         f"<!-- {mark}:begin (generated by bench/suite.py --write-docs; do not edit) -->",

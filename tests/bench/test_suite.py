@@ -154,6 +154,15 @@ def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path
             ["--scenes", "desk,garden"],
             "--scenes: garden is not a built-in scene; use desk, studio, gallery.",
         ),
+        (
+            ["--set", "event_expectd=true"],
+            "--set event_expectd=true: not a training setting; give KEY=VALUE with KEY a field",
+        ),
+        (["--set", "event_share=2"], "training setting event_share:"),
+        (
+            ["--methods", "hdrnerf", "--set", "event_expected=true"],
+            "--set: the candidate is measured against ours; keep ours in --methods.",
+        ),
     ],
 )
 def test_bad_arguments_are_refused_with_one_sentence(monkeypatch, capsys, argv, sentence):
@@ -163,3 +172,38 @@ def test_bad_arguments_are_refused_with_one_sentence(monkeypatch, capsys, argv, 
     err = capsys.readouterr().err
     assert exc.value.code == 2 and "Traceback" not in err
     assert sentence in err
+
+
+def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(tmp_path):
+    settings = ["event_expected=true", "frame_clip_level=0.98"]
+    assert suite.parse_settings(settings) == {"event_expected": True, "frame_clip_level": 0.98}
+    rows = [r for r in _rows() if r["method"] == "ours"]
+    # the candidate: +1.5 dB on seed 0, -0.5 dB on seed 1
+    rows += [
+        {**r, "method": "candidate", "nv_psnr": r["nv_psnr"] + (1.5 if r["seed"] == 0 else -0.5)}
+        for r in rows
+    ]
+    none = {"gamma5": [], "quarter_exposure": []}
+    methods = ("ours", "candidate")
+    out = suite.summarise(
+        rows, none, "quick", 96, 72, 1.0, 9.0, 2, suite.SCENES, suite.DATASETS, methods, settings
+    )
+    assert out["command"] == (
+        "python bench/suite.py --size quick --seeds 2 --methods ours --no-extras "
+        "--set event_expected=true --set frame_clip_level=0.98 --write-docs"
+    )
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(out, doc)
+    text = doc.read_text()
+    mark = "suite-ours-set-event_expected-frame_clip_level"
+    assert text.count(f"<!-- {mark}:begin") == 1
+    row = next(x for x in text.splitlines() if x.startswith("| blur | ours with"))
+    assert (
+        "| ours with event_expected=true, frame_clip_level=0.98 | 23.00 | 0.800 | 0.150 | 23.50 |"
+        in row
+    )
+    assert (
+        "- blur: ours 23.00 dB input 23.00 dB (targets 29 / 30); with event_expected=true, "
+        "frame_clip_level=0.98: 23.50 dB, +0.50 dB (per seed +1.50, -0.50)." in text
+    )
