@@ -183,6 +183,11 @@ def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(
         {**r, "method": "candidate", "nv_psnr": r["nv_psnr"] + (1.5 if r["seed"] == 0 else -0.5)}
         for r in rows
     ]
+    # the step counts a wall-time budget gave, which a reader needs beside the difference
+    rows = [
+        {**r, "steps": {"ours": 400.0, "candidate": 300.0 + 100.0 * r["seed"]}[r["method"]]}
+        for r in rows
+    ]
     none = {"gamma5": [], "quarter_exposure": []}
     methods = ("ours", "candidate")
     out = suite.summarise(
@@ -205,5 +210,6 @@ def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(
     )
     assert (
         "- blur: ours 23.00 dB input 23.00 dB (targets 29 / 30); with event_expected=true, "
-        "frame_clip_level=0.98: 23.50 dB, +0.50 dB (per seed +1.50, -0.50)." in text
+        "frame_clip_level=0.98: 23.50 dB, +0.50 dB (per seed +1.50, -0.50; mean training steps "
+        "400 and 350)." in text
     )
