@@ -462,8 +462,8 @@ def _target_lines(out: dict) -> list[str]:
             ]
             line += (
                 f"; with {', '.join(out['settings'])}: {_f(t[CANDIDATE]['nv_psnr'])} dB, "
-                f"{moved:+.2f} dB (per seed {per_seed}; mean training steps {_f(steps[0], 0)} "
-                f"and {_f(steps[1], 0)})"
+                f"{moved:+.2f} dB (per seed {per_seed}; mean training steps: ours "
+                f"{_f(steps[0], 0)}, with the settings {_f(steps[1], 0)})"
             )
         lines.append(line + ".")
     return lines

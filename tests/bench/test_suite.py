@@ -210,6 +210,6 @@ def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(
     )
     assert (
         "- blur: ours 23.00 dB input 23.00 dB (targets 29 / 30); with event_expected=true, "
-        "frame_clip_level=0.98: 23.50 dB, +0.50 dB (per seed +1.50, -0.50; mean training steps "
-        "400 and 350)." in text
+        "frame_clip_level=0.98: 23.50 dB, +0.50 dB (per seed +1.50, -0.50; mean training steps: "
+        "ours 400, with the settings 350)." in text
     )
