@@ -32,7 +32,8 @@ this CPU with a shorter budget: ``--size full --minutes 4 --scenes desk --method
 --no-extras``. ``--set KEY=VALUE`` (repeatable) adds the method `candidate`: ours with those
 training settings changed, trained beside ours on the same recordings and seeds, so that a
 setting is measured before it becomes a default (e.g. ``--methods ours --set
-event_expected=true --no-extras``); its table says by how much it moves ours, per seed.
+event_expected=true --no-extras``); its table says by how much it moves ours, per seed, and
+without ``--no-extras`` it runs the two extra rows too.
 
 Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
 
@@ -256,13 +257,19 @@ def main() -> None:
             if args.no_extras:
                 continue
             first = scenes[0]
-            ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
-            g = train_eval(ds, gt, tmp / f"gamma5-{seed}", minutes, "ours", args.size, seed)
-            ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
-            q = train_eval(ds, gt, tmp / f"quarter-{seed}", minutes, "ours", args.size, seed)
-            extra["gamma5"].append(g)
-            extra["quarter_exposure"].append({**q, "exposure_us": e // 4})
-            print(json.dumps({"gamma5": g, "quarter_exposure": q}), flush=True)
+            for method in ("ours", CANDIDATE) if settings else ("ours",):
+                ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
+                run = tmp / f"gamma5-{method}-{seed}"
+                g = train_eval(ds, gt, run, minutes, method, args.size, seed, settings)
+                ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
+                run = tmp / f"quarter-{method}-{seed}"
+                q = train_eval(ds, gt, run, minutes, method, args.size, seed, settings)
+                into = extra if method == "ours" else extra.setdefault(CANDIDATE, {})
+                into.setdefault("gamma5", []).append(g)
+                into.setdefault("quarter_exposure", []).append({**q, "exposure_us": e // 4})
+                print(
+                    json.dumps({"method": method, "gamma5": g, "quarter_exposure": q}), flush=True
+                )
     wall = (time.monotonic() - t0) / 60
     out = summarise(
         rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes, datasets, methods, args.set
@@ -470,25 +477,35 @@ def _target_lines(out: dict) -> list[str]:
 
 
 def _extra_lines(out: dict) -> list[str]:
-    g, q = out["extra"]["gamma5"], out["extra"]["quarter_exposure"]
+    """The gamma-1/5 and consistency rows: ours', then the candidate's where it ran them."""
+    lines = _extras_of(out, "ours", out["extra"])
+    if out["extra"].get(CANDIDATE):
+        lines += _extras_of(out, CANDIDATE, out["extra"][CANDIDATE])
+    return lines
+
+
+def _extras_of(out: dict, method: str, extra: dict) -> list[str]:
+    g, q = extra.get("gamma5", []), extra.get("quarter_exposure", [])
     if not g:
         return []
     first = _picked(out)[0][0]
+    name = "ours" if method == "ours" else _label(out, method)
     lines = [
         "",
-        f"CRF on a gamma-1/5 recording ({first}, over-exposed): RMS "
+        f"CRF on a gamma-1/5 recording ({first}, over-exposed"
+        f"{'' if method == 'ours' else ', ' + name}): RMS "
         f"{_f(_mean([x['crf_rms'] for x in g]), 4)} (target 0.02; per seed "
         f"{', '.join(_f(x['crf_rms'], 4) for x in g)}).",
     ]
     base = [
         r["nv_psnr"]
         for r in out["rows"]
-        if (r["scene"], r["dataset"], r["method"]) == (first, "over-exposed", "ours")
+        if (r["scene"], r["dataset"], r["method"]) == (first, "over-exposed", method)
     ]
-    if base:  # the preset exposure's run is in the table only when over-exposed / ours ran
+    if base:  # the preset exposure's run is in the table only when over-exposed ran
         diff = [abs(b - x["nv_psnr"]) for b, x in zip(base, q, strict=True)]
         lines.append(
-            f"Consistency ({first}, over-exposed, ours): novel-view HDR PSNR "
+            f"Consistency ({first}, over-exposed, {name}): novel-view HDR PSNR "
             f"{_f(_mean(base))} dB at the preset exposure, "
             f"{_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
             f"({q[0]['exposure_us']} us); difference {_f(_mean(diff))} dB (target: within 1 dB; "

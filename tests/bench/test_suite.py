@@ -213,3 +213,47 @@ def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(
         "frame_clip_level=0.98: 23.50 dB, +0.50 dB (per seed +1.50, -0.50; mean training steps: "
         "ours 400, with the settings 350)." in text
     )
+
+
+def test_the_candidate_gets_its_own_gamma5_and_consistency_rows_beside_ours(tmp_path):
+    settings = ["event_expected=true"]
+    rows = [r for r in _rows() if r["method"] == "ours"]
+    # desk over-exposed, ours 25.0 / 23.0 per seed; the candidate 26.5 / 22.5
+    rows += [
+        {**r, "method": "candidate", "nv_psnr": r["nv_psnr"] + (1.5 if r["seed"] == 0 else -0.5)}
+        for r in rows
+    ]
+    rows = [{**r, "steps": 400.0} for r in rows]
+    extra = {
+        **EXTRA,
+        "candidate": {
+            "gamma5": [{"crf_rms": 0.018}, {"crf_rms": 0.019}],
+            "quarter_exposure": [
+                {"nv_psnr": 26.0, "exposure_us": 2500},
+                {"nv_psnr": 23.0, "exposure_us": 2500},
+            ],
+        },
+    }
+    methods = ("ours", "candidate")
+    out = suite.summarise(
+        rows, extra, "quick", 96, 72, 1.0, 9.0, 2, suite.SCENES, suite.DATASETS, methods, settings
+    )
+    assert "--no-extras" not in out["command"]
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(out, doc)
+    text = doc.read_text()
+    # ours' rows as before, from ours' runs only
+    assert "CRF on a gamma-1/5 recording (desk, over-exposed): RMS 0.0230" in text
+    assert "Consistency (desk, over-exposed, ours): novel-view HDR PSNR 24.00 dB" in text
+    assert "difference 1.00 dB (target: within 1 dB; per seed 1.00, 1.00)" in text
+    # the candidate's, from its own runs and its own preset-exposure rows
+    assert (
+        "CRF on a gamma-1/5 recording (desk, over-exposed, ours with event_expected=true): "
+        "RMS 0.0185 (target 0.02; per seed 0.0180, 0.0190)." in text
+    )
+    assert (
+        "Consistency (desk, over-exposed, ours with event_expected=true): novel-view HDR PSNR "
+        "24.50 dB at the preset exposure, 24.50 dB at a quarter of it (2500 us); difference "
+        "0.50 dB (target: within 1 dB; per seed 0.50, 0.50)." in text
+    )
