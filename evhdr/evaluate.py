@@ -23,6 +23,7 @@ from evhdr.export import Run
 from evhdr.metrics import (
     LEVEL_CAPTION,
     LEVEL_HEADER,
+    above_max,
     error_by_level,
     fit_scale,
     hdr_metrics,
@@ -126,6 +127,7 @@ def evaluate(
         "mean": mean,
         "scale": global_scale,
         "by_level": error_by_level(pred_stack, gt_stack, global_scale),
+        "above_max": above_max(pred_stack, gt_stack, global_scale),
         "alignment": {
             "scale": s,
             "rot_err_deg_max": float(a["rot_err_deg"].max()),
@@ -267,6 +269,13 @@ def to_markdown(res: dict) -> str:
     lines.append(
         "hdr_psnr: after one global scale fitted to the ground truth; hdr_psnr_raw: without."
     )
+    over = res.get("above_max", {})
+    if over.get("share", 0) > 0:
+        lines.append(
+            f"{100 * over['share']:.2f}% of the rendered values lie above their view's "
+            f"ground-truth maximum (median {over['median_ratio']:.3g}x it, after the global "
+            "scale): the protocol clips them to it, so the HDR figures do not charge that excess."
+        )
     if res.get("by_level"):
         lines += ["", _level_table(res["by_level"])]
     return "\n".join(lines)

@@ -72,6 +72,21 @@ def error_by_level(preds: np.ndarray, gts: np.ndarray, scale: float = 1.0) -> li
     return rows
 
 
+def above_max(preds: np.ndarray, gts: np.ndarray, scale: float = 1.0) -> dict:
+    """What the protocol's clip hides: views [V, H, W, 3] (linear; preds times ``scale``) ->
+    "share" (of the values rendered above their view's ground-truth maximum: the protocol
+    clips them to it, so their excess costs nothing) and "median_ratio" (median pred / max
+    over them; nan when there are none)."""
+    p = preds * scale
+    m = gts.reshape(len(gts), -1).max(1)[:, None, None, None]
+    over = (p > m) & (m > 0)
+    ratio = np.divide(p, m, out=np.zeros_like(p, dtype=np.float64), where=m > 0)[over]
+    return {
+        "share": float(over.mean()),
+        "median_ratio": float(np.median(ratio)) if ratio.size else float("nan"),
+    }
+
+
 def signed_ratio(v: float) -> str:
     """A by_level log ratio as text: "+0.36" / "-0.45", "n/a" for an empty band."""
     return f"{v:+.2f}" if np.isfinite(v) else "n/a"

@@ -54,6 +54,14 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
         if "mean" in m:
             rows = [(f"{k} ({m['set']} views)", v) for k, v in m["mean"].items()]
             rows += [("global scale fitted to GT", m["scale"])]
+            if m.get("above_max", {}).get("share", 0) > 0:  # what the protocol's clip hides
+                a = m["above_max"]
+                rows += [
+                    (
+                        "rendered values above the GT maximum (clipped, not charged)",
+                        f"{100 * a['share']:.2f}%, median {a['median_ratio']:.3g}x it",
+                    )
+                ]
             rows += [(f"pose alignment {k}", v) for k, v in m["alignment"].items()]
             parts.append(
                 "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "

@@ -1,5 +1,7 @@
 """Unit tests of the functional core: rays, compositing, CRF, losses, metrics."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -8,7 +10,7 @@ from calibrate.camera import Camera, camera_rays
 from capture.sim.events import EventGenerator
 from evhdr.crf import CRF, monotonicity
 from evhdr.losses import event_loss, expected_event_change, frame_loss, unit_exposure_loss
-from evhdr.metrics import error_by_level, fit_scale, hdr_metrics, signed_ratio
+from evhdr.metrics import above_max, error_by_level, fit_scale, hdr_metrics, signed_ratio
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
 
@@ -203,3 +205,20 @@ def test_error_by_level_finds_shadows_rendered_too_bright():
     rows2 = {tuple(r["level"]): r for r in error_by_level(pred, gt, scale=0.5)}
     assert rows2[(0.1, 1.0)]["log_ratio"] == pytest.approx(np.log(0.5))
     assert signed_ratio(np.log(2)) == "+0.69" and signed_ratio(float("nan")) == "n/a"
+
+
+def test_above_max_reports_what_the_protocols_clip_hides():
+    """A lamp rendered 1e5x too bright costs the protocol's PSNR no more than one at the
+    ground truth's maximum; above_max reports its share and ratio."""
+    gt = np.full((2, 8, 8, 3), 1e-2, np.float32)
+    gt[:, :2, :2] = 1.0  # the lamp: 1/16 of each view, at the maximum
+    at_max, blown = gt.copy(), gt.copy()
+    blown[:, :2, :2] = 1e5
+    assert hdr_metrics(blown[0], gt[0])["hdr_psnr_raw"] == math.inf  # the clip hides it
+    none = above_max(at_max, gt)
+    assert none["share"] == 0.0 and np.isnan(none["median_ratio"])
+    over = above_max(blown, gt)
+    assert over["share"] == pytest.approx(1 / 16) and over["median_ratio"] == pytest.approx(1e5)
+    assert above_max(blown, gt, scale=1e-5)["share"] == 0.0  # after the scale, at the maximum
+    gt[1] *= 4  # each view against its own maximum: view 1's lamp is 4x brighter
+    assert above_max(blown, gt)["median_ratio"] == pytest.approx(np.median([1e5, 2.5e4]))

@@ -80,6 +80,7 @@ def test_eval_recovers_a_known_similarity_and_perfect_figures(tiny_dataset):
     assert m["crf_rms"] < 1e-9
     assert all(r["error"] == 0.0 for r in res["by_level"])
     assert all(r["log_ratio"] == 0.0 for r in res["by_level"] if r["pixels"] > 0)
+    assert res["above_max"]["share"] == 0.0 and "above their view's" not in to_markdown(res)
     back = json.loads(to_json(res))  # strict JSON: inf written as a string
     assert back["mean"]["hdr_psnr"] == "inf"
     assert "inf" in to_markdown(res) and "Where the error sits" in to_markdown(res)
@@ -96,8 +97,12 @@ def test_eval_sees_a_wrong_render(tiny_dataset):
         return img
 
     run.render = tinted
-    m = evaluate(run, tiny_dataset["gt"], views="test")["mean"]
+    res = evaluate(run, tiny_dataset["gt"], views="test")
+    m = res["mean"]
     assert 20 < m["hdr_psnr"] < 60 and m["ldr_psnr"] < 60
+    # the red maximum rendered 1.1x: above the ground truth's maximum, which the clip hides
+    assert res["above_max"]["share"] > 0 and res["above_max"]["median_ratio"] > 1.0
+    assert "above their view's ground-truth maximum" in to_markdown(res)
 
 
 def test_crf_error_counts_only_the_exposures_the_views_cover():
