@@ -28,6 +28,7 @@ class TrainData:
     eexp: torch.Tensor  # [N, H, W] float32
     theta: float
     depth_range: tuple[float, float]
+    event_age_us: torch.Tensor | None = None  # [N, H, W] int32, -1 none; older files lack it
 
     @property
     def n_frames(self) -> int:
@@ -64,6 +65,9 @@ def load_dataset(path: str | Path) -> TrainData:
             eexp=torch.from_numpy(f["intra/eexp"][:]),
             theta=float(f.attrs["theta"]),
             depth_range=tuple(float(v) for v in f["scene/depth_range"][:]),
+            event_age_us=(
+                torch.from_numpy(f["inter/event_age_us"][:]) if "inter/event_age_us" in f else None
+            ),
         )
 
 

@@ -59,6 +59,30 @@ def consecutive_counts(
     return out
 
 
+def event_ages(
+    events: np.ndarray, boundaries_us: np.ndarray, width: int, height: int
+) -> np.ndarray:
+    """[K, H, W] int32: for each boundary k (K sorted timestamps), how long before it, in
+    microseconds, the pixel's last event fired, counting the events in [boundaries[0],
+    boundaries[k]); -1 where the pixel fired none there (always at k = 0). At such an event the
+    pixel's log radiance sat exactly on its new reference level, so the count between
+    boundaries i and j is exactly the log change between the pixel's last events before each
+    (in thresholds), where the change between the boundaries themselves is that count give or
+    take up to a threshold at each end."""
+    b = np.asarray(boundaries_us, np.int64)
+    idx = search_time(events, b)
+    last = np.full(width * height, -1, np.int64)
+    out = np.empty((len(b), height, width), np.int32)
+    for k in range(len(b)):
+        if k:
+            ev = events[idx[k - 1] : idx[k]]
+            pix = ev["y"].astype(np.int64) * width + ev["x"]
+            np.maximum.at(last, pix, ev["t"].astype(np.int64))
+        age = np.where(last >= 0, b[k] - last, -1)
+        out[k] = np.minimum(age, np.iinfo(np.int32).max).reshape(height, width)
+    return out
+
+
 def pair_counts(consecutive: np.ndarray, step: int) -> np.ndarray:
     """Counts between boundary i and i + step, from consecutive counts: [K-step, H, W]."""
     if step == 1:

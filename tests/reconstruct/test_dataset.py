@@ -43,6 +43,13 @@ def test_dataset_contents(dataset, small_sim):
         assert f.attrs["theta"] == 0.3 and len(f.attrs["source_sha256"]) == 64
         assert json.loads(f.attrs["settings"])["pair_steps"] == [1, 2]
         assert f["pixels/channel"][0, :2].tolist() == [0, 1]
+        ages = f["inter/event_age_us"][:]
+        assert ages.shape == (n, 72, 96) and ages.dtype == np.int32
+        assert np.all(ages[0] == -1)  # no event before the first frame is counted
+        # a pixel with events in a pair last fired inside it, before the pair's second frame
+        for (_, j), (t0, t1), c in zip(pairs, iv, f["inter/counts"][:], strict=True):
+            a = ages[j][c != 0]
+            assert np.all((a >= 0) & (a <= t1 - t0))
 
 
 def test_counts_times_theta_match_ground_truth(dataset, small_sim):

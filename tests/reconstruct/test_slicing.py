@@ -4,6 +4,7 @@ from capture.recording import EVENT_DTYPE
 from reconstruct.slicing import (
     accumulate,
     consecutive_counts,
+    event_ages,
     exposure_blur,
     exposure_blur_reference,
     interval_bounds,
@@ -58,3 +59,14 @@ def test_exposure_blur_matches_reference_loop():
     fast = exposure_blur(ev, 300, 1200, 7, 5, 0.25)
     slow = exposure_blur_reference(ev, 300, 1200, 7, 5, 0.25)
     assert np.allclose(fast, slow, rtol=1e-5)
+
+
+def test_event_ages_give_the_last_event_before_each_boundary_since_the_first():
+    # pixel (0,0): events at 5 and 12; pixel (1,0): one at 10, exactly on a boundary;
+    # an event before the first boundary does not count
+    ev = _ev([(-3, 1, 0, 1), (5, 0, 0, 1), (10, 1, 0, -1), (12, 0, 0, 1), (25, 0, 0, 1)])
+    a = event_ages(ev, np.array([0, 10, 20]), 2, 1)
+    assert a[:, 0, :].tolist() == [[-1, -1], [5, -1], [8, 10]]
+    # the count between boundaries is the sum over (last event before i, last before j]
+    c = consecutive_counts(ev, np.array([0, 10, 20]), 2, 1)
+    assert c[1, 0].tolist() == [1, -1]
