@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from calibrate.poses import PoseSet
 from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
 from evhdr.crf import CRF
@@ -97,6 +98,11 @@ class Batch:
     eexp: torch.Tensor  # [2B]
     channel: torch.Tensor  # [B]
     counts: torch.Tensor  # [B]
+    # event_anchor: the M rays L_e needs beyond the frames' [M, 3], and for each of its 2B
+    # ends the index of its ray in (the frames' 2B rays, then these M) [2B]
+    o_e: torch.Tensor | None = None
+    d_e: torch.Tensor | None = None
+    e_index: torch.Tensor | None = None
 
 
 def event_pixels(data: TrainData, pair_ids: torch.Tensor) -> torch.Tensor:
@@ -115,9 +121,13 @@ def sample_batch(
     event_share: float,
     g: torch.Generator,
     use_eexp: bool,
+    anchors: PoseSet | None = None,
 ) -> Batch:
     """n (pair, pixel) samples: a share event_share of them drawn from ``events`` (see
-    ``event_pixels``), the rest uniformly over training pairs and valid pixels."""
+    ``event_pixels``), the rest uniformly over training pairs and valid pixels. With
+    ``anchors`` (the training frames' poses), L_e's rays are at ``anchor_times`` instead, at
+    poses interpolated between the training frames: the batch carries those that are not a
+    frame's ray already."""
     ne = int(round(event_share * n)) if len(events) else 0
     k = pair_ids[torch.randint(len(pair_ids), (n - ne,), generator=g)]
     pix = pixels[torch.randint(len(pixels), (n - ne,), generator=g)]
@@ -131,7 +141,7 @@ def sample_batch(
     uu, vv = torch.cat([u, u]), torch.cat([v, v])
     o, d = pixel_rays(data.K, data.c2w[f], uu, vv)
     eexp = data.eexp[f, vv, uu] if use_eexp else torch.ones(2 * n)
-    return Batch(
+    b = Batch(
         o,
         d,
         data.frames[f, vv, uu],
@@ -140,6 +150,32 @@ def sample_batch(
         data.channel[v, u],
         data.counts[k, v, u].float(),
     )
+    if anchors is not None:
+        t = anchor_times(data, f, vv, uu, int(anchors.timestamps_us[0]))
+        moved = t != torch.from_numpy(data.timestamps_us)[f]
+        # one event before both frames: the pair says nothing (both ends read one ray, d = 0)
+        same = moved[:n] & (t[:n] == t[n:])
+        moved &= ~torch.cat([same, same])
+        c2w = torch.from_numpy(anchors.at(t[moved])).to(data.c2w.dtype)
+        b.o_e, b.d_e = pixel_rays(data.K, c2w, uu[moved], vv[moved])
+        b.e_index = torch.arange(2 * n)
+        b.e_index[moved] = 2 * n + torch.arange(int(moved.sum()))
+        b.e_index[n:][same] = torch.nonzero(same)[:, 0]
+    return b
+
+
+def anchor_times(
+    data: TrainData, f: torch.Tensor, v: torch.Tensor, u: torch.Tensor, first_us: int
+) -> torch.Tensor:
+    """[S] int64 microseconds: when pixel (u, v) last fired before frame f's exposure start
+    (``inter/event_age_us``), where that was at or after ``first_us`` (the first training
+    frame, so a pose can be interpolated there); the exposure start itself elsewhere. The
+    log change between a pair's two anchors is then theta x its count exactly, where between
+    the exposure starts it is off by up to a threshold at each end."""
+    start = torch.from_numpy(data.timestamps_us)[f]
+    age = data.event_age_us[f, v, u].long()
+    t = start - age
+    return torch.where((age >= 0) & (t >= first_us), t, start)
 
 
 def draw_weights(counts: torch.Tensor, event_share: float, event_fraction: float) -> torch.Tensor:
@@ -204,6 +240,19 @@ class Trainer:
         if cfg.dist_follows_level:
             level = frame_level(self.data, train)
             self.w_dist *= min(1.0, level / cfg.dist_full_level) ** 2
+        self.anchors = None  # TrainConfig.event_anchor: the training frames' poses
+        if cfg.event_anchor:
+            if self.data.event_age_us is None:
+                raise EvhdrError(
+                    f"{dataset}: has no inter/event_age_us (sliced by an older evhdr); "
+                    "slice it again with `evhdr slice`, or train without event_anchor."
+                )
+            ids = sorted(train, key=lambda i: int(self.data.timestamps_us[i]))
+            self.anchors = PoseSet(
+                self.data.timestamps_us[ids].astype("int64"),
+                self.data.c2w[ids].double().numpy(),
+                source=str(dataset),
+            )
         self.history: list[dict] = []
 
     # --- checkpoints -------------------------------------------------------------------
@@ -267,16 +316,27 @@ class Trainer:
             cfg.event_share,
             g,
             cfg.use_eexp,
+            self.anchors,
         )
         dev = self.device
-        out = m.render_rays(b.o.to(dev), b.d.to(dev), generator=g)
-        lr = out["log_radiance"]
+        o, d = b.o, b.d
+        if b.o_e is not None:
+            o, d = torch.cat([o, b.o_e]), torch.cat([d, b.d_e])
+        out = m.render_rays(o.to(dev), d.to(dev), generator=g)
         n = cfg.batch_pixels
+        lr = out["log_radiance"][: 2 * n]  # the frames' rays
+        lr_e = lr if b.e_index is None else out["log_radiance"][b.e_index.to(dev)]  # L_e's
         w_e = None
         if cfg.event_share_unbiased:
             w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
         l_e = event_loss(
-            lr[:n], lr[n:], b.channel.to(dev), b.counts.to(dev), self.theta, cfg.event_expected, w_e
+            lr_e[:n],
+            lr_e[n:],
+            b.channel.to(dev),
+            b.counts.to(dev),
+            self.theta,
+            cfg.event_expected,
+            w_e,
         )
         pred = m.ldr(lr, b.exposure_s.to(dev), b.eexp.to(dev))
         l_c = frame_loss(pred, b.target.to(dev), cfg.frame_clip_level)

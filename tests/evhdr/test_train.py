@@ -313,3 +313,77 @@ def test_the_summary_records_the_distortion_weight_the_run_used(tiny_dataset, tm
     summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
     assert t.w_dist < 0.9e-3  # the rule lowered it: the config's figure would be wrong here
     assert summary["w_dist"] == pytest.approx(t.w_dist)
+
+
+def _own_log(scene, o: torch.Tensor, d: torch.Tensor, channel: torch.Tensor) -> np.ndarray:
+    """The simulated pixels' log intensity (capture.sim.events) along each ray [S]."""
+    from capture.sim.events import log_intensity
+
+    out = np.empty(len(o))
+    for k in range(len(o)):  # the scene renders rays from one origin at a time
+        rgb, _ = scene.render(o[k].double().numpy(), d[k : k + 1].double().numpy())
+        out[k] = log_intensity(rgb[0, int(channel[k])])
+    return out
+
+
+def test_anchored_event_rays_see_the_change_the_counts_report(tiny_dataset, tmp_path):
+    """At a pixel's last event before each frame its log intensity sat on its reference level,
+    so there the simulated scene's log change is theta x the pair's count, closer than between
+    the exposure starts (a wrong sign or frame in the ages would lose that)."""
+    from evhdr.train import Trainer, sample_batch
+
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", tiny_config(event_anchor=True))
+    g = torch.Generator().manual_seed(0)
+    b = sample_batch(t.data, t.pair_ids, t.pixels, t.events, 300, 1.0, g, False, t.anchors)
+    scene, n, theta = tiny_dataset["sim"].scene, len(b.counts), t.data.theta
+    ch = torch.cat([b.channel, b.channel])
+    at_frames = _own_log(scene, b.o, b.d, ch)
+    extra = torch.nonzero(b.e_index >= 2 * n)[:, 0]  # the ends L_e reads at an event
+    logs = np.concatenate([at_frames, _own_log(scene, b.o_e, b.d_e, ch[extra])])
+    at_anchors = logs[b.e_index.numpy()]
+    assert len(extra) > n  # most event pixels fired before each of the two frames
+    said = (b.e_index[:n] != b.e_index[n:]).numpy()  # not one event before both frames
+    target = theta * b.counts.numpy()
+    err_frames = np.abs(at_frames[n:] - at_frames[:n] - target)[said]
+    err_anchors = np.abs(at_anchors[n:] - at_anchors[:n] - target)[said]
+    # measured 0.093 against 0.155 (anchors taken after the frames instead: 0.27); the rest
+    # is the simulator's: its thresholds vary by 0.03 per pixel, its noise events move no
+    # reference level, and it times a crossing by interpolating between renders 5 ms apart
+    assert np.median(err_anchors) < 0.75 * np.median(err_frames)
+    assert np.median(err_anchors) < 0.12
+    # drawn uniformly, many pixels fired last before both frames: those pairs have no events
+    # and read one ray at both ends (d = 0, a sample that says nothing), rendering nothing
+    b = sample_batch(t.data, t.pair_ids, t.pixels, t.events, 300, 0.0, g, False, t.anchors)
+    one = b.e_index[:n] == b.e_index[n:]
+    assert one.any() and torch.all(b.counts[one] == 0)
+    assert len(b.o_e) == int((b.e_index >= 2 * n).sum())
+
+
+def test_anchor_times_fall_back_to_the_exposure_start(tiny_dataset):
+    from evhdr.data import load_dataset
+    from evhdr.train import anchor_times
+
+    data = load_dataset(tiny_dataset["path"])
+    data.event_age_us[:] = -1  # no event anywhere ...
+    data.event_age_us[3, 0, 1] = 250  # ... but one 250 us before frame 3 at pixel (1, 0)
+    data.event_age_us[3, 0, 2] = 10**6  # and one before the first training frame at (2, 0)
+    f, v, u = torch.tensor([3, 3, 3, 4]), torch.tensor([0, 0, 0, 0]), torch.tensor([1, 2, 0, 1])
+    start = data.timestamps_us
+    t = anchor_times(data, f, v, u, int(start[0])).tolist()
+    assert t == [start[3] - 250, start[3], start[3], start[4]]
+
+
+def test_event_anchor_refuses_a_dataset_without_event_ages(tiny_dataset, tmp_path):
+    import shutil
+
+    import h5py
+
+    from evhdr.train import Trainer
+
+    old = tmp_path / "old.h5"
+    shutil.copy(tiny_dataset["path"], old)
+    with h5py.File(old, "a") as f:
+        del f["inter/event_age_us"]
+    Trainer(old, tmp_path / "plain", tiny_config())  # the plain loss does not need them
+    with pytest.raises(EvhdrError, match="no inter/event_age_us.*slice it again"):
+        Trainer(old, tmp_path / "anchored", tiny_config(event_anchor=True))
