@@ -117,13 +117,13 @@ class TrainConfig(BaseModel):
         "one): there the pixel's log radiance sat on its reference level, so theta x count is "
         "the change between the anchors exactly, where between the exposure starts a change "
         "below a threshold mostly reads as none. A pair whose pixel fired last before both "
-        "frames then says nothing. Up to 2x the rays per step (1.7-1.9x the time measured). Measured, desk "
-        "under-exposed, 346x260, seed 0, novel views, off -> on: 12 minutes (4568 -> 3108 "
-        "steps) HDR PSNR 25.03 -> 25.17, LDR 20.12 -> 21.90, CRF error 0.196 -> 0.151, but "
-        "SSIM 0.894 -> 0.868 and LPIPS 0.141 -> 0.195; at 3108 steps both, 24.82 -> 25.17 "
-        "and SSIM 0.885 -> 0.868, LPIPS 0.160 -> 0.195 (reading the pairs without events at "
-        "the exposure starts instead kept that loss: 0.872, 0.194); over-exposed, 12 minutes, "
-        "31.16 -> 26.97 (2687 -> 1449 steps). So it is no default",
+        "frames then says nothing. Up to 2x the rays per step (1.7-1.9x the time measured). "
+        "Measured, desk under-exposed, 346x260, seed 0, novel views, off -> on: 12 minutes "
+        "(4568 -> 3108 steps) HDR PSNR 25.03 -> 25.17, LDR 20.12 -> 21.90, CRF error "
+        "0.196 -> 0.151, but SSIM 0.894 -> 0.868 and LPIPS 0.141 -> 0.195; at 3108 steps "
+        "both, 24.82 -> 25.17 and SSIM 0.885 -> 0.868, LPIPS 0.160 -> 0.195 (reading the "
+        "pairs without events at the exposure starts instead kept that loss: 0.872, 0.194); "
+        "over-exposed, 12 minutes, 31.16 -> 26.97 (2687 -> 1449 steps). So it is no default",
     )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
