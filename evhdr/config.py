@@ -183,6 +183,23 @@ class TrainConfig(BaseModel):
     )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
+    w_crf_shape: float = Field(
+        0.0,
+        ge=0,
+        description="weight of a prior on the CRF's shape: ln G concave in log exposure over "
+        "the log exposures each batch's frames reach (crf.log_convexity; true of gamma curves, "
+        "a linear sensor, film-like S-curves and sigmoids, not of a multi-slope knee sensor). "
+        "One exposure cannot tell a field whose bright log range is squeezed from a true one "
+        "(G o h^-1 fits the frames as well, for any increasing h); only the events can, and "
+        "they read small changes short. With the simulator's CRF fixed in G (its shape only, "
+        "shifted so G(0) = 0.5), desk under-exposed, 346x260, 12 minutes, novel-view HDR PSNR "
+        "rose 25.03 -> 29.00 dB. Weight 0 -> 1, novel-view HDR PSNR, seed 0: desk 346x260 "
+        "under-exposed 24.82 -> 25.47 (3108 steps; CRF error 0.189 -> 0.126), over-exposed "
+        "29.45 -> 30.05 (1500 steps); but the held-out gallery, 173x130, 800 steps, "
+        "under-exposed 28.02 -> 26.06 (CRF error 0.044 -> 0.080: its default CRF already "
+        "bent the other way, and the one-sided prior bent it further), over-exposed 24.11 -> "
+        "23.23, so it is no default (docs/benchmarks.md, session 24)",
+    )
     crf_monotone: bool = Field(True, description="monotone CRF parameterisation")
     crf_hidden: int = Field(32, ge=2, description="hidden units per CRF channel")
     use_eexp: bool = Field(True, description="model intra-exposure blur with E_exp (Eq. 7)")

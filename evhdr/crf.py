@@ -48,6 +48,27 @@ class CRF(nn.Module):
         return self(ln_exposure[:, None].expand(-1, c))
 
 
+def log_convexity(ln_g: torch.Tensor, step: float) -> torch.Tensor:
+    """How far a sampled response's log bends upward: ln_g [K, C] = ln G at K points ``step``
+    apart in log exposure -> mean over points and channels of max(0, d^2 ln G / ds^2)^2
+    (1 / log-exposure unit^4). Zero for a response whose log is concave in log exposure,
+    which gamma curves (ln G linear), a linear sensor clipping at white, film-like S-curves and
+    sigmoids all are; a multi-slope (knee) sensor is not. What it charges is a response that
+    steepens with exposure, in log: the shape that one exposure cannot tell apart from a
+    field whose bright log range is squeezed (G o h^-1 with h(ln R) fits the frames as well as
+    G with ln R, for any increasing h)."""
+    d2 = (ln_g[2:] - 2 * ln_g[1:-1] + ln_g[:-2]) / step**2
+    return torch.relu(d2).pow(2).mean()
+
+
+def crf_log_convexity(crf: CRF, lo: float, hi: float, n: int = 65) -> torch.Tensor:
+    """``log_convexity`` of ``crf`` sampled at n points over [lo, hi] (its input: log
+    exposure), differentiable in the CRF's parameters."""
+    s = torch.linspace(lo, hi, n, device=crf.b2.device)
+    g = crf(s[:, None].expand(-1, crf.b2.shape[0]))
+    return log_convexity(torch.log(g.clamp(min=1e-6)), (hi - lo) / (n - 1))
+
+
 def monotonicity(curve: torch.Tensor) -> float:
     """Fraction of consecutive steps of a sampled curve [K, C] that do not decrease."""
     d = curve[1:] - curve[:-1]

@@ -121,8 +121,15 @@ class EvHDRModel(nn.Module):
         self, log_radiance: torch.Tensor, exposure_s: torch.Tensor, eexp: torch.Tensor
     ) -> torch.Tensor:
         """I_LDR = G(ln R + ln dt + ln E_exp): log_radiance [R, 3], exposure_s [R], eexp [R]."""
-        x = log_radiance + torch.log(exposure_s)[:, None] + torch.log(eexp.clamp(min=1e-6))[:, None]
-        return self.crf(x)
+        return self.crf(self.log_exposure(log_radiance, exposure_s, eexp))
+
+    @staticmethod
+    def log_exposure(
+        log_radiance: torch.Tensor, exposure_s: torch.Tensor, eexp: torch.Tensor
+    ) -> torch.Tensor:
+        """G's input [R, 3]: ln R + ln dt + ln E_exp (shapes as ``ldr``'s)."""
+        ln_eexp = torch.log(eexp.clamp(min=1e-6))
+        return log_radiance + torch.log(exposure_s)[:, None] + ln_eexp[:, None]
 
     def update_grid(self, generator: torch.Generator | None = None) -> float:
         step = (self.far - self.near) / self.n_samples / self.unit  # a sample, scene units

@@ -19,7 +19,7 @@ import yaml
 from calibrate.poses import PoseSet
 from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
-from evhdr.crf import CRF
+from evhdr.crf import CRF, crf_log_convexity
 from evhdr.data import TrainData, frustum_aabb, load_dataset
 from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
 from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field
@@ -338,10 +338,13 @@ class Trainer:
             cfg.event_expected,
             w_e,
         )
-        pred = m.ldr(lr, b.exposure_s.to(dev), b.eexp.to(dev))
-        l_c = frame_loss(pred, b.target.to(dev), cfg.frame_clip_level)
+        x = m.log_exposure(lr, b.exposure_s.to(dev), b.eexp.to(dev))
+        l_c = frame_loss(m.crf(x), b.target.to(dev), cfg.frame_clip_level)
         l_u = unit_exposure_loss(m.crf)
         loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
+        if cfg.w_crf_shape > 0:  # over the log exposures this batch's frames reach
+            lo, hi = float(x.detach().min()), float(x.detach().max())
+            loss = loss + cfg.w_crf_shape * crf_log_convexity(m.crf, lo, hi + 1e-3)
         if self.w_dist > 0:
             loss = loss + self.w_dist * distortion_loss(out["weights"], out["s"])
         if cfg.w_tv > 0 and hasattr(m.field, "tv_loss"):

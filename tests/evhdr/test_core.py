@@ -7,8 +7,9 @@ import pytest
 import torch
 
 from calibrate.camera import Camera, camera_rays
+from capture.sim.crf import CRFS, crf_table
 from capture.sim.events import EventGenerator
-from evhdr.crf import CRF, monotonicity
+from evhdr.crf import CRF, crf_log_convexity, log_convexity, monotonicity
 from evhdr.losses import event_loss, expected_event_change, frame_loss, unit_exposure_loss
 from evhdr.metrics import above_max, error_by_level, fit_scale, hdr_metrics, signed_ratio
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
@@ -87,6 +88,41 @@ def test_every_crf_head_is_trained_by_its_channel():
         crf.b2.fill_(1.0)  # G(0) != 0.5 on every channel: L_u must pull every head
     unit_exposure_loss(crf).backward()
     assert torch.all(crf.b2.grad.abs() > 0)
+
+
+def test_log_convexity_passes_the_simulators_responses_and_charges_a_steepening_knee():
+    s = np.linspace(-14.0, -4.0, 201)  # ln(R dt): from below the shadows to past white
+    step = float(s[1] - s[0])
+    for name in CRFS:  # gamma curves: ln G linear; the film-like curve: concave; all clip at 1
+        ln_g = torch.log(torch.tensor(crf_table(name, 1.0, s)))
+        assert float(log_convexity(ln_g, step)) < 1e-8, name
+    # the shape session 23's default run learned under-exposed: right in the shadows, then
+    # steeper in log as the exposure rises (a squeezed bright range in the field)
+    knee = np.interp(s, [-12, -10, -9, -8, -7, -6], [0.051, 0.104, 0.214, 0.613, 0.930, 0.979])
+    ln_knee = torch.log(torch.tensor(knee))[:, None]
+    assert float(log_convexity(ln_knee, step)) > 1e-2
+
+
+def test_the_shape_prior_straightens_a_knee_in_the_learned_crf():
+    s = torch.linspace(-4.0, 4.0, 81)
+    knee = torch.sigmoid(2.0 * s - 3.0) * 0.6 + 0.4 * torch.sigmoid(0.5 * s)  # a late, steep rise
+    crf = CRF()
+    opt = torch.optim.Adam(crf.parameters(), lr=2e-2)
+
+    def fit(steps: int, w: float) -> float:
+        for _ in range(steps):
+            opt.zero_grad()
+            g = crf(s[:, None].expand(-1, 3))
+            loss = (g - knee[:, None]).pow(2).mean() + w * crf_log_convexity(crf, -4.0, 4.0)
+            loss.backward()
+            opt.step()
+        return float(crf_log_convexity(crf, -4.0, 4.0).detach())
+
+    before = fit(400, 0.0)
+    assert before > 1e-3  # the knee is learned
+    after = fit(400, 1.0)
+    assert after < before / 4
+    assert monotonicity(crf.curve(s)) == 1.0
 
 
 def test_event_loss_uses_each_pixels_bayer_channel():

@@ -387,3 +387,21 @@ def test_event_anchor_refuses_a_dataset_without_event_ages(tiny_dataset, tmp_pat
     Trainer(old, tmp_path / "plain", tiny_config())  # the plain loss does not need them
     with pytest.raises(EvhdrError, match="no inter/event_age_us.*slice it again"):
         Trainer(old, tmp_path / "anchored", tiny_config(event_anchor=True))
+
+
+def test_the_crf_shape_prior_acts_over_the_batchs_log_exposures(tiny_dataset, tmp_path):
+    from evhdr.crf import crf_log_convexity
+    from evhdr.train import Trainer
+
+    def convexity_after(w: float) -> float:
+        cfg = tiny_config(w_crf_shape=w, batch_pixels=64, n_samples=16, lr=3e-2)
+        t = Trainer(tiny_dataset["path"], tmp_path / f"w{w}", cfg)
+        with torch.no_grad():  # a response that steepens past mid-grey: a convex bend in log
+            t.model.crf.w1[:, 16:] += 3.0
+        for _ in range(40):
+            t.train_step()
+        return float(crf_log_convexity(t.model.crf, -2.0, 2.0).detach())
+
+    off, on = convexity_after(0.0), convexity_after(10.0)
+    assert off > 1e-3
+    assert on < off / 2
