@@ -234,7 +234,10 @@ def _sfm(pycolmap, work: Path, images: dict[str, np.ndarray], names: dict[str, i
     # mismatches that pull the poses (pose error max 0.80-1.02% of the extent at 4 px,
     # 0.36-0.76% at 2, over repeated runs on the default simulated recording)
     opts.mapper.filter_max_reproj_error = 2.0
-    opts.num_threads = 2
+    # one thread, as extraction and matching: with two, the under-exposed retry's mapping
+    # (tests/calibrate/test_poses.py) came out wrong in 1 of 3 runs (median rotation error
+    # 4.16 deg against 0.35); with one, 6 of 6 runs gave 0.35
+    opts.num_threads = 1
     (work / "sparse").mkdir()
     models = pycolmap.incremental_mapping(db, work / "images", work / "sparse", opts)
     timings["mapping_s"] = time.monotonic() - t0
