@@ -43,3 +43,8 @@ def test_unbiased_draws_need_some_uniform_draws():
     ):
         load_train_config(None, event_share=1.0, event_share_unbiased=True)
     assert load_train_config(None, event_share=0.5, event_share_unbiased=True).event_share_unbiased
+
+
+def test_a_negative_crf_shape_weight_is_named():
+    with pytest.raises(EvhdrError, match=r"^training setting w_crf_shape: .*greater than or equal"):
+        load_train_config(None, w_crf_shape=-1.0)
