@@ -146,6 +146,19 @@ class TrainConfig(BaseModel):
         "28.90; but at 346x260, 1900 steps, over-exposed desk 31.18 -> 29.63 (the saturated "
         "regions fell short: the events under-count a lamp's step), so it is no default",
     )
+    frame_read_noise: bool = Field(
+        False,
+        description="model the frames' read noise: G spans exactly 0 (zero exposure) to 1, "
+        "and L_c compares a frame with the mean value the sensor records when Gaussian noise of "
+        "a learned std (per channel, in exposure units) is added to the exposure before G "
+        "clips it at zero (crf.CRF.observed). A dark frame's noise floor is then explained by "
+        "the noise, not by a toe in G that lifts the shadows' radiance; renders, the exported "
+        "CRF and the evaluation use the noise-free G. 3% more time per step. Measured, "
+        "novel-view HDR PSNR, 173x130, 800 steps, off -> on: under-exposed desk 27.40 -> "
+        "27.96 and 27.16 -> 27.33 (seeds 0, 1), gallery 28.02 -> 27.68 and 26.78 -> 27.02, "
+        "over-exposed gallery 24.11 -> 24.28 but desk 25.64 -> 23.62 (docs/benchmarks.md, "
+        "session 25); so it is no default",
+    )
     w_unit: float = Field(0.5, ge=0, description="weight of L_u (paper lambda_u)")
     w_dist: float = Field(
         1e-3,

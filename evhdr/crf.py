@@ -4,10 +4,19 @@ following HDR-NeRF's tone mapper).
 
 ``monotone=True`` (default) parameterises each channel's MLP with positive weights and monotone
 activations, so G is increasing by construction; ``monotone=False`` is a plain MLP (the paper's),
-whose monotonicity is then only measured."""
+whose monotonicity is then only measured.
+
+``read_noise=True`` models what a frame records in the dark: G then spans exactly 0 (at zero
+exposure) to 1 (its MLP's two limits are mapped there), the sensor adds Gaussian noise of a
+learned std per channel to the exposure before G clips it at zero, and ``observed`` gives the
+mean recorded value. A frame's noise floor is then the noise's, not a toe in G that the
+radiance of every shadow has to follow."""
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -17,10 +26,23 @@ def _inv_softplus(y: float) -> torch.Tensor:
     return torch.log(torch.expm1(torch.tensor(y)))
 
 
+# a standard normal's quantiles at the midpoints of 16 equally likely bins: the mean of a
+# function of the noise is the plain mean over them. Against 4e5 Monte Carlo draws through the
+# initial CRF they are within 0.0014 LDR at every exposure; Gauss-Hermite's 12 nodes were off
+# by 0.011 near zero exposure, where the clip at zero puts a kink in the integrand
+_Z = [NormalDist().inv_cdf((k + 0.5) / 16) for k in range(16)]
+READ_NOISE_START = 0.02  # the learned noise std's start, in exposure units (G(0) = 0.5 at 1)
+
+
 class CRF(nn.Module):
-    def __init__(self, hidden: int = 32, monotone: bool = True, channels: int = 3) -> None:
+    def __init__(
+        self, hidden: int = 32, monotone: bool = True, channels: int = 3, read_noise: bool = False
+    ) -> None:
         super().__init__()
         self.monotone = monotone
+        self.read_noise = read_noise
+        if read_noise:  # ln of the noise std per channel, in exposure (e^ln_exposure) units
+            self.ln_noise = nn.Parameter(torch.full((channels,), float(np.log(READ_NOISE_START))))
         # start as a gentle S-curve through (0, 0.5): about 0.1 LDR per unit of log exposure,
         # spanning ~20 units (a wide, flat start; the data steepens it)
         g = torch.Generator().manual_seed(0)
@@ -39,7 +61,25 @@ class CRF(nn.Module):
         """ln_exposure [N, C] -> LDR [N, C] in (0, 1); channel c uses head c."""
         w1, w2 = self._weights()
         h = torch.tanh(ln_exposure[..., None] * w1 + self.b1)  # [N, C, H]
-        return torch.sigmoid((h * w2).sum(-1) + self.b2)
+        g = torch.sigmoid((h * w2).sum(-1) + self.b2)
+        if not self.read_noise:
+            return g
+        reach = (w2 * torch.sign(w1)).sum(-1)  # [C]
+        lo, hi = torch.sigmoid(self.b2 - reach), torch.sigmoid(self.b2 + reach)  # limits at -+inf
+        return (g - lo) / (hi - lo)
+
+    def observed(self, ln_exposure: torch.Tensor) -> torch.Tensor:
+        """The mean LDR value [N, C] a frame records at ln_exposure [N, C]: G itself, or with
+        ``read_noise`` E_n[G(ln max(e^ln_exposure + n, 0))] over n ~ N(0, std_c^2) (16
+        equally likely quantiles; G(ln 0) = 0)."""
+        if not self.read_noise:
+            return self(ln_exposure)
+        z = torch.as_tensor(_Z, dtype=ln_exposure.dtype, device=ln_exposure.device)
+        x = ln_exposure.exp()[..., None] + self.ln_noise.exp()[:, None] * z  # [N, C, K]
+        k = z.shape[0]
+        flat = x.clamp(min=1e-30).log().permute(0, 2, 1).reshape(-1, x.shape[1])  # [N K, C]
+        g = self(flat).reshape(x.shape[0], k, x.shape[1])  # [N, K, C]
+        return g.mean(1)
 
     @torch.no_grad()
     def curve(self, ln_exposure: torch.Tensor) -> torch.Tensor:

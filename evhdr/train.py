@@ -43,7 +43,7 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
     bias = -math.log(float(data.exposure_s.median()))  # G's input starts near 0: mid-grey
     res = cfg.grid_res_start if cfg.upsample_at else cfg.grid_res
     field = build_field(cfg.field, bias, res, cfg.viewdirs)
-    crf = CRF(cfg.crf_hidden, cfg.crf_monotone)
+    crf = CRF(cfg.crf_hidden, cfg.crf_monotone, read_noise=cfg.frame_read_noise)
     return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, max(cfg.occupancy_res, 8))
 
 
@@ -339,7 +339,7 @@ class Trainer:
             w_e,
         )
         x = m.log_exposure(lr, b.exposure_s.to(dev), b.eexp.to(dev))
-        l_c = frame_loss(m.crf(x), b.target.to(dev), cfg.frame_clip_level)
+        l_c = frame_loss(m.crf.observed(x), b.target.to(dev), cfg.frame_clip_level)
         l_u = unit_exposure_loss(m.crf)
         loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
         if cfg.w_crf_shape > 0:  # over the log exposures this batch's frames reach

@@ -1,13 +1,14 @@
 """Unit tests of the functional core: rays, compositing, CRF, losses, metrics."""
 
 import math
+from statistics import NormalDist
 
 import numpy as np
 import pytest
 import torch
 
 from calibrate.camera import Camera, camera_rays
-from capture.sim.crf import CRFS, crf_table
+from capture.sim.crf import CRFS, apply_crf, crf_table
 from capture.sim.events import EventGenerator
 from evhdr.crf import CRF, crf_log_convexity, log_convexity, monotonicity
 from evhdr.losses import event_loss, expected_event_change, frame_loss, unit_exposure_loss
@@ -123,6 +124,50 @@ def test_the_shape_prior_straightens_a_knee_in_the_learned_crf():
     after = fit(400, 1.0)
     assert after < before / 4
     assert monotonicity(crf.curve(s)) == 1.0
+
+
+def test_the_read_noise_mean_matches_monte_carlo_and_g_reaches_zero():
+    crf = CRF(read_noise=True)
+    s = torch.linspace(-8.0, 2.0, 11)[:, None].expand(-1, 3)
+    with torch.no_grad():
+        crf.ln_noise.fill_(math.log(0.05))
+        n = torch.randn(20_000, 1, 1, generator=torch.Generator().manual_seed(0)) * 0.05
+        x = (s.exp()[None] + n).clamp(min=1e-30)  # clipped at zero, where G is 0
+        mc = crf(x.log().reshape(-1, 3)).reshape(x.shape).mean(0)
+        assert float((crf.observed(s) - mc).abs().max()) < 0.003
+        assert float(crf(torch.full((1, 3), -200.0)).abs().max()) < 1e-6
+    plain = CRF()
+    assert torch.equal(plain.observed(s), plain(s))
+
+
+def test_the_read_noise_model_keeps_the_noise_floor_out_of_the_response():
+    """Frames record the mean of G(max(0, x + n)): at the dark end that floor lies above G(x).
+    A plain CRF fitted to it learns the floor as a toe; with read_noise, G keeps the true dark
+    end and the noise std is recovered (the simulator's gamma-2.2 response and read noise)."""
+    x_mid, sigma = 0.5**2.2, 0.006  # G(0) = 0.5 puts unit exposure at x_mid of white
+    x = np.exp(np.linspace(np.log(1e-4), 0.0, 120))
+    z = np.array([NormalDist().inv_cdf((k + 0.5) / 2000) for k in range(2000)])
+    mean = apply_crf("gamma2.2", x[:, None] + sigma * z[None]).mean(1)  # what frames record
+    s = torch.tensor(np.log(x / x_mid), dtype=torch.float32)[:, None].expand(-1, 3)
+    target = torch.tensor(mean, dtype=torch.float32)[:, None].expand(-1, 3)
+    dark = torch.tensor(x < 2e-3)
+    truth = torch.tensor(apply_crf("gamma2.2", x), dtype=torch.float32)[dark, None]
+
+    def fit(read_noise: bool) -> tuple[float, CRF]:
+        crf = CRF(read_noise=read_noise)
+        opt = torch.optim.Adam(crf.parameters(), lr=2e-2)
+        for _ in range(500):
+            opt.zero_grad()
+            (crf.observed(s) - target).pow(2).mean().backward()
+            opt.step()
+        with torch.no_grad():
+            return float((crf(s[dark]) - truth).pow(2).mean().sqrt()), crf
+
+    plain, _ = fit(False)
+    modelled, crf = fit(True)
+    assert plain > 0.01  # the toe: 0.014 RMS, up to 0.022 above the truth (0.0019 modelled)
+    assert modelled < plain / 4
+    assert torch.allclose(crf.ln_noise.detach().exp() * x_mid, torch.tensor(sigma), rtol=0.25)
 
 
 def test_event_loss_uses_each_pixels_bayer_channel():

@@ -405,3 +405,14 @@ def test_the_crf_shape_prior_acts_over_the_batchs_log_exposures(tiny_dataset, tm
     off, on = convexity_after(0.0), convexity_after(10.0)
     assert off > 1e-3
     assert on < off / 2
+
+
+def test_the_read_noise_model_trains_and_comes_back_with_the_run(tiny_dataset, tmp_path):
+    cfg = tiny_config(frame_read_noise=True, iters=30, batch_pixels=64, n_samples=16)
+    t = train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
+    trained = t.model.crf.ln_noise.detach().cpu()
+    assert not torch.allclose(trained, torch.full((3,), float(np.log(0.02))))  # it learns
+    run = load_run(tmp_path / "r")
+    assert torch.equal(run.model.crf.ln_noise.detach().cpu(), trained)
+    with torch.no_grad():  # G at zero exposure
+        assert float(run.model.crf(torch.full((1, 3), -60.0)).abs().max()) < 1e-6
