@@ -156,8 +156,9 @@ class TrainConfig(BaseModel):
         "CRF and the evaluation use the noise-free G. 3% more time per step. Measured, "
         "novel-view HDR PSNR, 173x130, 800 steps, off -> on: under-exposed desk 27.40 -> "
         "27.96 and 27.16 -> 27.33 (seeds 0, 1), gallery 28.02 -> 27.68 and 26.78 -> 27.02, "
-        "over-exposed gallery 24.11 -> 24.28 but desk 25.64 -> 23.62 (docs/benchmarks.md, "
-        "session 25); so it is no default",
+        "over-exposed gallery 24.11 -> 24.28 but desk 25.64 -> 23.62; at 346x260, 3108 steps, "
+        "desk under-exposed 24.82 -> 25.03 with the shadows as bright as before "
+        "(docs/benchmarks.md, session 25); so it is no default",
     )
     w_unit: float = Field(0.5, ge=0, description="weight of L_u (paper lambda_u)")
     w_dist: float = Field(
