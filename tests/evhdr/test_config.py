@@ -48,3 +48,8 @@ def test_unbiased_draws_need_some_uniform_draws():
 def test_a_negative_crf_shape_weight_is_named():
     with pytest.raises(EvhdrError, match=r"^training setting w_crf_shape: .*greater than or equal"):
         load_train_config(None, w_crf_shape=-1.0)
+
+
+def test_a_non_boolean_read_noise_setting_is_named():
+    with pytest.raises(EvhdrError, match=r"^training setting frame_read_noise: .*valid boolean"):
+        load_train_config(None, frame_read_noise="maybe")
