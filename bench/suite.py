@@ -1,14 +1,19 @@
 """Benchmark suite (issue 8): the paper's three kinds of data, its baselines, our evaluation.
 
-    .venv/bin/python bench/suite.py [--size quick|full] [--minutes M] [--seeds N]
+    .venv/bin/python bench/suite.py [--size quick|full] [--steps N] [--minutes M] [--seeds N]
                                     [--scenes desk,studio] [--datasets blur,...]
                                     [--methods ours,hdrnerf,...] [--no-extras] [--write-docs]
 
 For each dataset (over-exposed, blur, under-exposed) of each scene (default desk and studio, the
 scenes the defaults were measured on; ``--scenes gallery`` runs the held-out scene) the
 simulator records 35 frames; every other frame trains, the rest are novel views (the paper: 17
-training views of 35). Each method trains on the same data with the same wall-time budget, on
-the simulator's poses (so that the figures measure the reconstruction, not COLMAP):
+training views of 35). Each method trains on the same data for the same number of steps (the
+size's, or ``--steps``), on the simulator's poses (so that the figures measure the
+reconstruction, not COLMAP). A step budget makes a table repeatable: a fixed-step run gives
+the same figures each time it runs on this machine, whatever else slows it, where a wall-time
+budget (``--minutes``, the suite's budget before session 26) hands a faster machine or a quieter
+hour more steps and decays the learning rate by the clock. Each row records its steps and
+training seconds.
 
 1. EvHDR-NeRF (ours, default training config);
 2. HDR-NeRF-style: frames only at two exposures (every other training frame at twice the
@@ -28,7 +33,7 @@ section of docs/benchmarks.md from the results (nothing typed by hand); another 
 gets its own JSON (docs/suite-gallery.json) and its own block, so the main table is left as it
 was; so does another size, or a subset of the datasets or methods (``--datasets``,
 ``--methods``; ``--no-extras`` skips the two extra rows), e.g. the `full` size's resolution on
-this CPU with a shorter budget: ``--size full --minutes 4 --scenes desk --methods ours,hdrnerf
+this CPU with a shorter budget: ``--size full --steps 2000 --scenes desk --methods ours,hdrnerf
 --no-extras``. ``--set KEY=VALUE`` (repeatable) adds the method `candidate`: ours with those
 training settings changed, trained beside ours on the same recordings and seeds, so that a
 setting is measured before it becomes a default (e.g. ``--methods ours --set
@@ -62,13 +67,14 @@ from evhdr.train import Trainer
 from reconstruct.dataset import build_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
-SIZES = {  # width, height, training minutes per method
-    "quick": (96, 72, 1.0),  # this 2-core CPU: the whole suite in well under 90 minutes
-    "full": (346, 260, 15.0),  # a GPU
+SIZES = {  # width, height, training steps per method
+    "quick": (96, 72, 400),  # this 2-core CPU: about a minute a run, the suite in about an hour
+    "full": (346, 260, 10_000),  # a GPU (not yet measured on one)
 }
-# A one-minute run on this CPU takes about 400 steps: the default schedule (events ramped in
-# over steps 300-600, grid grown until step 600) would end before it is done, so the quick size
-# runs the same schedule compressed to its budget (the same for every method and scene).
+# 400 steps is what a one-minute run took on this CPU when the quick size had a wall-time budget:
+# the default schedule (events ramped in over steps 300-600, grid grown until step 600) would end
+# before it is done, so the quick size runs the same schedule compressed to its budget (the same
+# for every method and scene).
 SCHEDULE = {
     "quick": {
         "event_warmup": (100, 200),
@@ -158,20 +164,34 @@ def parse_settings(items: list[str]) -> dict:
     return out
 
 
+def resolve_budget(
+    size: str, steps: int | None, minutes: float | None
+) -> tuple[int | None, float | None]:
+    """(steps, minutes) per run: the size's steps; ``--minutes`` alone replaces them by a
+    wall-time budget, with ``--steps`` too it caps them."""
+    if minutes and steps is None:
+        return None, minutes
+    return steps or SIZES[size][2], minutes
+
+
 def train_eval(
     ds: Path,
     gt: Path,
     out: Path,
-    minutes: float,
+    budget: tuple[int | None, float | None],
     method: str,
     size: str = "quick",
     seed: int = 0,
     settings: dict | None = None,
 ) -> dict:
-    """Train ``method`` (``CANDIDATE``: ours with ``settings``) and evaluate it."""
+    """Train ``method`` (``CANDIDATE``: ours with ``settings``) for ``budget`` = (steps,
+    minutes), whichever runs out first (None: no limit of that kind), and evaluate it."""
     given = (settings or {}) if method == CANDIDATE else METHODS[method][1]
     kw = {**SCHEDULE[size], **given}
-    cfg = TrainConfig(holdout_every=2, iters=1_000_000, minutes=minutes, threads=2, seed=seed, **kw)
+    steps, minutes = budget
+    cfg = TrainConfig(
+        holdout_every=2, iters=steps or 1_000_000, minutes=minutes, threads=2, seed=seed, **kw
+    )
     t = Trainer(ds, out, cfg)
     t.fit(progress=False)
     run = load_run(out)
@@ -182,6 +202,7 @@ def train_eval(
         m = r["mean"]
         res[f"{tag}_psnr"], res[f"{tag}_psnr_raw"] = m["hdr_psnr"], m["hdr_psnr_raw"]
         res[f"{tag}_ssim"], res[f"{tag}_lpips"] = m["hdr_ssim"], m["hdr_lpips"]
+        res[f"{tag}_above_max"] = r["above_max"]["share"]  # what the protocol's clip hides
         if tag == "nv":
             no_crf = cfg.w_frame == 0  # events only: the CRF was never trained
             res["ldr_psnr"] = "n/a" if no_crf else m.get("ldr_psnr", "n/a")
@@ -192,7 +213,16 @@ def train_eval(
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", choices=sorted(SIZES), default="quick")
-    ap.add_argument("--minutes", type=float, default=None, help="override the per-method budget")
+    ap.add_argument(
+        "--steps", type=int, default=None, help="training steps per method (default: the size's)"
+    )
+    ap.add_argument(
+        "--minutes",
+        type=float,
+        default=None,
+        help="a wall-time budget per method instead of the steps (with --steps: whichever "
+        "runs out first)",
+    )
     ap.add_argument("--seeds", type=int, default=2, help="training seeds per method (0..N-1)")
     ap.add_argument(
         "--scenes",
@@ -216,6 +246,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.seeds < 1:
         ap.error("--seeds: train on at least one seed (e.g. --seeds 2).")
+    if args.steps is not None and args.steps < 1:
+        ap.error("--steps: train for at least one step (e.g. --steps 400).")
+    if args.minutes is not None and not args.minutes > 0:
+        ap.error("--minutes: give a budget above 0 minutes (e.g. --minutes 1).")
     scenes = tuple(x.strip() for x in args.scenes.split(",") if x.strip())
     unknown = [x for x in scenes if x not in (*SCENES, *HELD_OUT)]
     if unknown or not scenes:
@@ -233,8 +267,8 @@ def main() -> None:
         ap.error(f"--set: the {CANDIDATE} is measured against ours; keep ours in --methods.")
     if settings:
         methods = (*methods, CANDIDATE)
-    w, h, minutes = SIZES[args.size]
-    minutes = args.minutes or minutes
+    w, h, _ = SIZES[args.size]
+    budget = resolve_budget(args.size, args.steps, args.minutes)
     torch.set_num_threads(2)
     t0 = time.monotonic()
     rows, extra = [], {"gamma5": [], "quarter_exposure": []}
@@ -251,7 +285,7 @@ def main() -> None:
                         key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
                         ds, gt = _recorded(tmp / key, w, h, **sim)
                         run = tmp / f"{key}-{method}-{seed}"
-                        r = train_eval(ds, gt, run, minutes, method, args.size, seed, settings)
+                        r = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
                         rows.append({"scene": scene, "dataset": preset, "method": method, **r})
                         print(json.dumps(rows[-1]), flush=True)
             if args.no_extras:
@@ -260,10 +294,10 @@ def main() -> None:
             for method in ("ours", CANDIDATE) if settings else ("ours",):
                 ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
                 run = tmp / f"gamma5-{method}-{seed}"
-                g = train_eval(ds, gt, run, minutes, method, args.size, seed, settings)
+                g = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
                 ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
                 run = tmp / f"quarter-{method}-{seed}"
-                q = train_eval(ds, gt, run, minutes, method, args.size, seed, settings)
+                q = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
                 into = extra if method == "ours" else extra.setdefault(CANDIDATE, {})
                 into.setdefault("gamma5", []).append(g)
                 into.setdefault("quarter_exposure", []).append({**q, "exposure_us": e // 4})
@@ -272,7 +306,7 @@ def main() -> None:
                 )
     wall = (time.monotonic() - t0) / 60
     out = summarise(
-        rows, extra, args.size, w, h, minutes, wall, args.seeds, scenes, datasets, methods, args.set
+        rows, extra, args.size, w, h, budget, wall, args.seeds, scenes, datasets, methods, args.set
     )
     if args.write_docs:
         tag = _tag(scenes, args.size, datasets, methods, args.set)
@@ -307,7 +341,9 @@ def _recorded(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
 
 
 def _mean(vals):
-    v = [x for x in vals if isinstance(x, float) and np.isfinite(x)]
+    """Mean of the numbers among ``vals`` ("n/a" and None skipped), "n/a" if none."""
+    v = [x for x in vals if isinstance(x, int | float) and not isinstance(x, bool)]
+    v = [float(x) for x in v if np.isfinite(x)]
     return float(np.mean(v)) if v else "n/a"
 
 
@@ -338,7 +374,7 @@ def summarise(
     size,
     w,
     h,
-    minutes,
+    budget: tuple[int | None, float | None],
     wall,
     seeds: int = 1,
     scenes=SCENES,
@@ -346,17 +382,20 @@ def summarise(
     methods=tuple(METHODS),
     settings=(),
 ) -> dict:
+    """The results as the JSON and the docs take them; ``budget`` = (steps, minutes) per run."""
     keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
+    keys += ("crf_rms", "nv_above_max", "steps", "train_s")
     table = {}
     for d in datasets:
         for m in methods:
             sel = [r for r in rows if r["dataset"] == d and r["method"] == m]
-            table[f"{d}/{m}"] = {k: _mean([r[k] for r in sel]) for k in (*keys, "crf_rms")}
+            table[f"{d}/{m}"] = {k: _mean([r.get(k) for r in sel]) for k in keys}
     mean = {
-        m: {k: _mean([r[k] for r in rows if r["method"] == m]) for k in (*keys, "crf_rms")}
-        for m in methods
+        m: {k: _mean([r.get(k) for r in rows if r["method"] == m]) for k in keys} for m in methods
     }
-    flags = f" --minutes {minutes}" if minutes != SIZES[size][2] else ""
+    steps, minutes = budget
+    flags = f" --steps {steps}" if steps is not None and steps != SIZES[size][2] else ""
+    flags += f" --minutes {minutes}" if minutes else ""
     for flag, picked in _narrowed(scenes, datasets, methods):
         flags += f" --{flag} {','.join(picked)}"
     if not extra.get("gamma5"):
@@ -370,7 +409,13 @@ def summarise(
         "settings": list(settings),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPU cores, "
         f"{'CUDA ' + torch.cuda.get_device_name() if torch.cuda.is_available() else 'no GPU'}",
-        "size": {"name": size, "width": w, "height": h, "minutes_per_method": minutes},
+        "size": {
+            "name": size,
+            "width": w,
+            "height": h,
+            "steps_per_method": steps,
+            "minutes_per_method": minutes,
+        },
         "seeds": seeds,
         "wall_min": round(wall, 1),
         "rows": rows,
@@ -395,6 +440,25 @@ def _f(v, digits=2):
     return f"{v:.{digits}f}" if isinstance(v, float) else str(v)
 
 
+def _percent(share) -> str:
+    """A share (0-1) as a percentage to two decimals, "n/a" for none."""
+    return f"{100 * share:.2f}%" if isinstance(share, float) else "n/a"
+
+
+def _budget_text(size: dict) -> str:
+    """The per-method budget a result ran under, in words (older JSON: minutes only)."""
+    steps, minutes = size.get("steps_per_method"), size.get("minutes_per_method")
+    parts = [
+        f"{steps} training steps" if steps else "",
+        f"{minutes} min of training" if minutes else "",
+    ]
+    return (
+        " or ".join(p for p in parts if p)
+        + " per method"
+        + (", whichever ran out first" if steps and minutes else "")
+    )
+
+
 def _label(out: dict, method: str) -> str:
     if method == CANDIDATE:
         return "ours with " + ", ".join(out["settings"])
@@ -414,8 +478,8 @@ def _table_lines(out: dict) -> list[str]:
     _, datasets, methods = _picked(out)
     lines = [
         "| dataset | method | input PSNR | input SSIM | input LPIPS | novel PSNR | novel SSIM | "
-        "novel LPIPS | LDR PSNR | CRF RMS |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "novel LPIPS | LDR PSNR | CRF RMS | novel above max | training s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for d in datasets:
         for m in methods:
@@ -429,7 +493,8 @@ def _table_lines(out: dict) -> list[str]:
             lines.append(
                 f"| {d} | {_label(out, m)} | {cell['in_psnr']} | {cell['in_ssim']} | "
                 f"{cell['in_lpips']} | {cell['nv_psnr']} | {cell['nv_ssim']} | "
-                f"{cell['nv_lpips']} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} |"
+                f"{cell['nv_lpips']} | {_f(r['ldr_psnr'])} | {_f(r['crf_rms'], 4)} | "
+                f"{_percent(r.get('nv_above_max'))} | {_f(r.get('train_s', 'n/a'), 0)} |"
             )
     return lines
 
@@ -523,13 +588,16 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
         f"<!-- {mark}:begin (generated by bench/suite.py --write-docs; do not edit) -->",
         f"Command: `{out['command']}`; machine: {out['machine']}; size `{s['name']}` "
         f"({s['width']} x {s['height']}, 35 frames, 18 training / 17 novel views), "
-        f"{s['minutes_per_method']} min of training per method (schedule: "
+        f"{_budget_text(s)} (schedule: "
         f"{SCHEDULE[s['name']] or 'the default'}), training seeds 0-{out['seeds'] - 1}; whole "
         f"suite {out['wall_min']} min. Figures: mean over the scene"
         f"{'s ' + ' and '.join(scenes) if len(scenes) > 1 else ' ' + scenes[0]} and the "
         "seeds; HDR = HDR-NeRF protocol after one global scale (raw figures in "
         f"docs/suite{tag}.json); LDR = novel views at dt/4 and 4 dt through the "
-        "learned CRF. Paper figures (its Tables 1, 2, on its own data) in brackets.",
+        "learned CRF; novel above max = share of the rendered novel-view values above their "
+        "view's ground-truth maximum, which the protocol clips, so their excess is not charged; "
+        "training s = mean training seconds per run. Paper figures (its Tables 1, 2, on its own "
+        "data) in brackets.",
         "",
         *_table_lines(out),
         *_target_lines(out),

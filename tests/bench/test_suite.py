@@ -50,7 +50,7 @@ def test_leads_are_taken_per_seed_and_averaged_over_scenes_and_seeds(tmp_path):
             {"nv_psnr": 22.0, "exposure_us": 2500},
         ],
     }
-    out = suite.summarise(rows, extra, "quick", 96, 72, 1.0, 60.0, seeds=2)
+    out = suite.summarise(rows, extra, "quick", 96, 72, (400, None), 60.0, seeds=2)
     assert out["table"]["blur/ours"]["nv_psnr"] == pytest.approx(23.0)
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n\nkept text\n")
@@ -82,11 +82,11 @@ EXTRA = {
 def test_a_held_out_scene_gets_its_own_block_and_leaves_the_main_table(tmp_path):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n")
-    main = suite.summarise(_rows(), EXTRA, "quick", 96, 72, 1.0, 60.0, seeds=2)
+    main = suite.summarise(_rows(), EXTRA, "quick", 96, 72, (400, None), 60.0, seeds=2)
     suite.write_docs(main, doc)
     before = doc.read_text()
     held = suite.summarise(
-        _rows(("gallery",)), EXTRA, "quick", 96, 72, 1.0, 30.0, seeds=2, scenes=("gallery",)
+        _rows(("gallery",)), EXTRA, "quick", 96, 72, (400, None), 30.0, seeds=2, scenes=("gallery",)
     )
     assert (
         held["command"]
@@ -108,14 +108,16 @@ def test_a_held_out_scene_gets_its_own_block_and_leaves_the_main_table(tmp_path)
 def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n")
-    suite.write_docs(suite.summarise(_rows(), EXTRA, "quick", 96, 72, 1.0, 60.0, seeds=2), doc)
+    suite.write_docs(
+        suite.summarise(_rows(), EXTRA, "quick", 96, 72, (400, None), 60.0, seeds=2), doc
+    )
     before = doc.read_text()
     pick = ("blur",), ("ours", "hdrnerf")
     rows = [r for r in _rows(("desk",)) if (r["dataset"],) == pick[0] and r["method"] in pick[1]]
     none = {"gamma5": [], "quarter_exposure": []}
-    out = suite.summarise(rows, none, "full", 346, 260, 4.0, 20.0, 2, ("desk",), *pick)
+    out = suite.summarise(rows, none, "full", 346, 260, (2000, None), 20.0, 2, ("desk",), *pick)
     assert out["command"] == (
-        "python bench/suite.py --size full --seeds 2 --minutes 4.0 --scenes desk "
+        "python bench/suite.py --size full --seeds 2 --steps 2000 --scenes desk "
         "--datasets blur --methods ours,hdrnerf --no-extras --write-docs"
     )
     suite.write_docs(out, doc)
@@ -138,6 +140,51 @@ def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path
     assert "ahead of" not in block and "gamma-1/5" not in block and "Consistency" not in block
 
 
+def test_the_budget_is_the_sizes_steps_unless_minutes_replace_or_cap_them(tmp_path):
+    assert suite.resolve_budget("quick", None, None) == (suite.SIZES["quick"][2], None)
+    assert suite.resolve_budget("full", 2000, None) == (2000, None)
+    assert suite.resolve_budget("quick", None, 4.0) == (None, 4.0)  # wall time alone
+    assert suite.resolve_budget("quick", 300, 4.0) == (300, 4.0)  # whichever runs out first
+    none = {"gamma5": [], "quarter_exposure": []}
+    timed = suite.summarise(_rows(), none, "quick", 96, 72, (None, 1.0), 9.0, seeds=2)
+    assert " --minutes 1.0 " in timed["command"] and "--steps" not in timed["command"]
+    assert timed["size"]["steps_per_method"] is None
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(timed, doc)
+    assert "1.0 min of training per method (schedule:" in doc.read_text()
+    stepped = suite.summarise(_rows(), none, "quick", 96, 72, (400, None), 9.0, seeds=2)
+    assert "--steps" not in stepped["command"] and "--minutes" not in stepped["command"]
+    suite.write_docs(stepped, doc)
+    assert "400 training steps per method (schedule:" in doc.read_text()
+
+
+def test_the_table_shows_what_the_clip_hides_and_the_training_time(tmp_path):
+    rows = [
+        {
+            **r,
+            "nv_above_max": 0.064 if r["method"] == "frames" else 0.0,
+            "train_s": 50.0 + r["seed"],
+        }
+        for r in _rows()
+    ]
+    out = suite.summarise(rows, EXTRA, "quick", 96, 72, (400, None), 60.0, seeds=2)
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(out, doc)
+    lines = doc.read_text().splitlines()
+    header = next(x for x in lines if x.startswith("| dataset |"))
+    assert header.endswith("| CRF RMS | novel above max | training s |")
+    frames = next(x for x in lines if x.startswith("| blur | frames only"))
+    assert frames.endswith("| 0.0300 | 6.40% | 50 |")  # 50.0 / 51.0: 50.5 rounds to even
+    ours = next(x for x in lines if x.startswith("| blur | EvHDR-NeRF"))
+    assert ours.endswith("| 0.00% | 50 |")
+    older = suite.summarise(_rows(), EXTRA, "quick", 96, 72, (400, None), 60.0, seeds=2)
+    suite.write_docs(older, doc)  # rows from before the column: n/a, not a made-up figure
+    frames = next(x for x in doc.read_text().splitlines() if x.startswith("| blur | frames"))
+    assert frames.endswith("| n/a | n/a |")
+
+
 @pytest.mark.parametrize(
     "argv, sentence",
     [
@@ -150,6 +197,8 @@ def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path
             "--datasets: foggy is not one of over-exposed, blur, under-exposed.",
         ),
         (["--seeds", "0"], "--seeds: train on at least one seed (e.g. --seeds 2)."),
+        (["--steps", "0"], "--steps: train for at least one step (e.g. --steps 400)."),
+        (["--minutes", "-1"], "--minutes: give a budget above 0 minutes (e.g. --minutes 1)."),
         (
             ["--scenes", "desk,garden"],
             "--scenes: garden is not a built-in scene; use desk, studio, gallery.",
@@ -191,7 +240,18 @@ def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(
     none = {"gamma5": [], "quarter_exposure": []}
     methods = ("ours", "candidate")
     out = suite.summarise(
-        rows, none, "quick", 96, 72, 1.0, 9.0, 2, suite.SCENES, suite.DATASETS, methods, settings
+        rows,
+        none,
+        "quick",
+        96,
+        72,
+        (400, None),
+        9.0,
+        2,
+        suite.SCENES,
+        suite.DATASETS,
+        methods,
+        settings,
     )
     assert out["command"] == (
         "python bench/suite.py --size quick --seeds 2 --methods ours --no-extras "
@@ -236,7 +296,18 @@ def test_the_candidate_gets_its_own_gamma5_and_consistency_rows_beside_ours(tmp_
     }
     methods = ("ours", "candidate")
     out = suite.summarise(
-        rows, extra, "quick", 96, 72, 1.0, 9.0, 2, suite.SCENES, suite.DATASETS, methods, settings
+        rows,
+        extra,
+        "quick",
+        96,
+        72,
+        (400, None),
+        9.0,
+        2,
+        suite.SCENES,
+        suite.DATASETS,
+        methods,
+        settings,
     )
     assert "--no-extras" not in out["command"]
     doc = tmp_path / "benchmarks.md"
