@@ -394,7 +394,9 @@ def summarise(
         m: {k: _mean([r.get(k) for r in rows if r["method"] == m]) for k in keys} for m in methods
     }
     steps, minutes = budget
-    flags = f" --steps {steps}" if steps is not None and steps != SIZES[size][2] else ""
+    # --minutes alone means no step limit, so with both the command names both
+    named = steps is not None and (steps != SIZES[size][2] or minutes)
+    flags = f" --steps {steps}" if named else ""
     flags += f" --minutes {minutes}" if minutes else ""
     for flag, picked in _narrowed(scenes, datasets, methods):
         flags += f" --{flag} {','.join(picked)}"

@@ -157,6 +157,12 @@ def test_the_budget_is_the_sizes_steps_unless_minutes_replace_or_cap_them(tmp_pa
     assert "--steps" not in stepped["command"] and "--minutes" not in stepped["command"]
     suite.write_docs(stepped, doc)
     assert "400 training steps per method (schedule:" in doc.read_text()
+    capped = suite.summarise(_rows(), none, "quick", 96, 72, (400, 1.0), 9.0, seeds=2)
+    assert " --steps 400 --minutes 1.0 " in capped["command"]  # not the minutes alone
+    suite.write_docs(capped, doc)
+    assert "400 training steps or 1.0 min of training per method, whichever ran out first" in (
+        doc.read_text()
+    )
 
 
 def test_the_table_shows_what_the_clip_hides_and_the_training_time(tmp_path):

@@ -111,6 +111,18 @@ def test_killed_and_resumed_run_matches_uninterrupted(tiny_dataset, tmp_path):
     assert all(torch.allclose(sa[k], sb[k], atol=1e-6) for k in sa)
 
 
+def test_a_fixed_step_run_repeats_exactly_and_the_seed_moves_it(tiny_dataset, tmp_path):
+    # what the benchmark suite's step budget relies on: its tables are repeatable
+    cfg = tiny_config(iters=20, upsample_at=[8], event_warmup=(0, 5), seed=3)
+    a, b = (train(tiny_dataset["path"], tmp_path / k, cfg, progress=False) for k in "ab")
+    c = train(
+        tiny_dataset["path"], tmp_path / "c", cfg.model_copy(update={"seed": 4}), progress=False
+    )
+    sa, sb, sc = (x.model.state_dict() for x in (a, b, c))
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa)
+
+
 def test_existing_run_is_not_overwritten(full_run, tiny_dataset):
     _, out = full_run
     with pytest.raises(EvhdrError, match="already holds a run"):
