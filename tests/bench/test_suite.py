@@ -229,6 +229,13 @@ def test_bad_arguments_are_refused_with_one_sentence(monkeypatch, capsys, argv, 
     assert sentence in err
 
 
+def _with_candidate(rows: list[dict], extra: dict, settings: list[str]) -> dict:
+    """summarise at the quick size for ours and the candidate with ``settings``."""
+    methods = ("ours", "candidate")
+    args = (suite.SCENES, suite.DATASETS, methods, settings)
+    return suite.summarise(rows, extra, "quick", 96, 72, (400, None), 9.0, 2, *args)
+
+
 def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(tmp_path):
     settings = ["event_expected=true", "frame_clip_level=0.98"]
     assert suite.parse_settings(settings) == {"event_expected": True, "frame_clip_level": 0.98}
@@ -244,21 +251,7 @@ def test_a_candidate_setting_is_tabled_beside_ours_with_its_difference_per_seed(
         for r in rows
     ]
     none = {"gamma5": [], "quarter_exposure": []}
-    methods = ("ours", "candidate")
-    out = suite.summarise(
-        rows,
-        none,
-        "quick",
-        96,
-        72,
-        (400, None),
-        9.0,
-        2,
-        suite.SCENES,
-        suite.DATASETS,
-        methods,
-        settings,
-    )
+    out = _with_candidate(rows, none, settings)
     assert out["command"] == (
         "python bench/suite.py --size quick --seeds 2 --methods ours --no-extras "
         "--set event_expected=true --set frame_clip_level=0.98 --write-docs"
@@ -300,21 +293,7 @@ def test_the_candidate_gets_its_own_gamma5_and_consistency_rows_beside_ours(tmp_
             ],
         },
     }
-    methods = ("ours", "candidate")
-    out = suite.summarise(
-        rows,
-        extra,
-        "quick",
-        96,
-        72,
-        (400, None),
-        9.0,
-        2,
-        suite.SCENES,
-        suite.DATASETS,
-        methods,
-        settings,
-    )
+    out = _with_candidate(rows, extra, settings)
     assert "--no-extras" not in out["command"]
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n")
