@@ -530,10 +530,7 @@ def _target_lines(out: dict) -> list[str]:
             per_seed = ", ".join(
                 f"{lead_of(out['rows'], d, k, CANDIDATE, 'ours'):+.2f}" for k in range(out["seeds"])
             )
-            steps = [
-                _mean([float(r["steps"]) for r in out["rows"] if (r["dataset"], r["method"]) == k])
-                for k in ((d, "ours"), (d, CANDIDATE))
-            ]
+            steps = [t["ours"].get("steps", "n/a"), t[CANDIDATE].get("steps", "n/a")]
             line += (
                 f"; with {', '.join(out['settings'])}: {_f(t[CANDIDATE]['nv_psnr'])} dB, "
                 f"{moved:+.2f} dB (per seed {per_seed}; mean training steps: ours "
