@@ -14,9 +14,9 @@ radiance of every shadow has to follow."""
 
 from __future__ import annotations
 
+import math
 from statistics import NormalDist
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -42,7 +42,7 @@ class CRF(nn.Module):
         self.monotone = monotone
         self.read_noise = read_noise
         if read_noise:  # ln of the noise std per channel, in exposure (e^ln_exposure) units
-            self.ln_noise = nn.Parameter(torch.full((channels,), float(np.log(READ_NOISE_START))))
+            self.ln_noise = nn.Parameter(torch.full((channels,), math.log(READ_NOISE_START)))
         # start as a gentle S-curve through (0, 0.5): about 0.1 LDR per unit of log exposure,
         # spanning ~20 units (a wide, flat start; the data steepens it)
         g = torch.Generator().manual_seed(0)
