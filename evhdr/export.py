@@ -70,6 +70,13 @@ def load_run(folder: str | Path, dataset: str | Path | None = None) -> Run:
     return Run(model, data, cfg, folder)
 
 
+def render_chunk(device: torch.device) -> int:
+    """Rays per render call: on the CPU a chunk's intermediates (rays x samples x 64 floats)
+    should stay near the cache: a 96 x 72 view took 0.55 s in chunks of 1024 rays against
+    0.88 s in one chunk of 8192 on the 2-core machine; a GPU keeps 8192 (large launches)."""
+    return 1024 if device.type == "cpu" else 8192
+
+
 @torch.no_grad()
 def render_image(
     model: EvHDRModel,
@@ -77,10 +84,12 @@ def render_image(
     c2w: torch.Tensor,
     width: int,
     height: int,
-    chunk: int = 8192,
+    chunk: int | None = None,
 ) -> dict[str, np.ndarray]:
-    """Full image: radiance H x W x 3 (linear), depth H x W."""
+    """Full image: radiance H x W x 3 (linear), depth H x W, rendered ``chunk`` rays at a time
+    (None: ``render_chunk``'s)."""
     dev = model.aabb.device
+    chunk = chunk or render_chunk(dev)
     o, d = image_rays(K, c2w, width, height)
     rad, dep = [], []
     for a in range(0, len(o), chunk):

@@ -50,15 +50,26 @@ class TensorVM(nn.Module):
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x [N, 3] in [-1, 1] -> features [N, 3 * n_comp]."""
+        """x [N, 3] in [-1, 1] -> features [N, 3 * n_comp].
+
+        On the CPU the points are read as one batch item per thread (the volume expanded, not
+        copied): PyTorch's CPU grid_sample backward runs one thread per batch item, so a single
+        batch item left the other cores idle for 40% of a training step (the volume's gradient
+        is then the sum of the items' gradients)."""
+        n = x.shape[0]
+        t = 1 if x.device.type != "cpu" else max(1, min(torch.get_num_threads(), n))
+        pad = (-n) % t
+        if pad:  # padded with copies of the first points; their features are dropped below
+            x = torch.cat([x, x[:pad]])
         feats = []
         for (a, b), c, plane, line in zip(_PLANES, _LINES, self.planes, self.lines, strict=True):
-            pg = x[:, (a, b)].view(1, -1, 1, 2)
-            lg = torch.stack([torch.zeros_like(x[:, c]), x[:, c]], -1).view(1, -1, 1, 2)
-            pf = F.grid_sample(plane, pg, mode="bilinear", align_corners=True)[0, :, :, 0]
-            lf = F.grid_sample(line, lg, mode="bilinear", align_corners=True)[0, :, :, 0]
-            feats.append((pf * lf).t())
-        return torch.cat(feats, dim=-1)
+            pg = x[:, (a, b)].view(t, -1, 1, 2)
+            lg = torch.stack([torch.zeros_like(x[:, c]), x[:, c]], -1).view(t, -1, 1, 2)
+            pf = F.grid_sample(plane.expand(t, -1, -1, -1), pg, align_corners=True)
+            lf = F.grid_sample(line.expand(t, -1, -1, -1), lg, align_corners=True)
+            feats.append(pf * lf)  # [t, n_comp, N / t, 1]
+        f = torch.cat(feats, dim=1)[..., 0]  # [t, 3 * n_comp, N / t]
+        return f.transpose(1, 2).reshape(n + pad, -1)[:n]
 
     @torch.no_grad()
     def upsample(self, res: int) -> None:

@@ -1,7 +1,9 @@
-"""The model's rendering does not depend on the unit of the poses."""
+"""The model: its rendering does not depend on the unit of the poses, its volume reads the same
+however the CPU splits it, and a chunked render is the whole render."""
 
 import copy
 
+import numpy as np
 import torch
 
 from evhdr.fields import TensorVMField
@@ -40,3 +42,61 @@ def test_a_scene_in_other_pose_units_renders_the_same():
     assert torch.allclose(a["weights"], b["weights"], atol=1e-5)
     assert torch.allclose(a["depth"] * 22.0, b["depth"], rtol=1e-4)
     assert fa == fb and torch.equal(ga, gb)
+
+
+def _reference_features(vm, x: torch.Tensor) -> torch.Tensor:
+    """TensorVM's features read as one batch item: what the thread split must reproduce."""
+    import torch.nn.functional as F
+
+    from evhdr.fields import _LINES, _PLANES
+
+    feats = []
+    for (a, b), c, plane, line in zip(_PLANES, _LINES, vm.planes, vm.lines, strict=True):
+        pg = x[:, (a, b)].view(1, -1, 1, 2)
+        lg = torch.stack([torch.zeros_like(x[:, c]), x[:, c]], -1).view(1, -1, 1, 2)
+        pf = F.grid_sample(plane, pg, align_corners=True)[0, :, :, 0]
+        lf = F.grid_sample(line, lg, align_corners=True)[0, :, :, 0]
+        feats.append((pf * lf).t())
+    return torch.cat(feats, -1)
+
+
+def test_the_volume_split_across_threads_reads_and_learns_as_one_batch():
+    """On the CPU each thread reads its own share of the points (evhdr/fields.py); point
+    counts that do not divide by the threads are padded. The features and the volume's
+    gradients must be those of one batch item, in the points' order."""
+    from evhdr.fields import TensorVM
+
+    threads = torch.get_num_threads()
+    try:
+        for t in (1, 3):
+            torch.set_num_threads(t)
+            for n in (1, 2, 1000):
+                torch.manual_seed(n)
+                vm = TensorVM(n_comp=4, res=16, init_scale=0.5)
+                x = torch.rand(n, 3) * 2 - 1
+                w = torch.randn(n, 12)
+                got = vm(x)
+                want = _reference_features(vm, x)
+                assert got.shape == (n, 12)
+                assert torch.allclose(got, want, atol=1e-6)
+                g_got = torch.autograd.grad((got * w).sum(), [*vm.planes, *vm.lines])
+                g_want = torch.autograd.grad((want * w).sum(), [*vm.planes, *vm.lines])
+                for a, b in zip(g_got, g_want, strict=True):
+                    assert torch.allclose(a, b, atol=1e-5)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def test_an_image_rendered_in_chunks_is_the_image_rendered_at_once():
+    """render_image renders a CPU-sized chunk of rays at a time (evhdr/export.py); the chunks
+    must come back in the pixels' order."""
+    from evhdr.export import render_image
+
+    m = _model(1.0).eval()
+    K = torch.tensor([[20.0, 0, 12], [0, 20.0, 9], [0, 0, 1]])
+    c2w = torch.eye(4)
+    whole = render_image(m, K, c2w, 24, 18, chunk=24 * 18)
+    parts = render_image(m, K, c2w, 24, 18, chunk=50)  # 432 rays: chunks of 50 and one of 32
+    assert float(whole["radiance"].std()) > 0  # an image with structure, not a flat fill
+    assert np.allclose(parts["radiance"], whole["radiance"], rtol=1e-5, atol=1e-7)
+    assert np.allclose(parts["depth"], whole["depth"], rtol=1e-5, atol=1e-6)
