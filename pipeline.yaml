@@ -44,7 +44,7 @@ profiles:
       sim: {width: 173, height: 130}
     train: {minutes: 2.5, iters: 600}
   # the default recording changed in one thing each, for the checks of docs/benchmarks.md that
-  # the quick benchmark suite makes at 96 x 72 (about 7 minutes each on a 2-core CPU)
+  # the quick benchmark suite makes at 96 x 72 (each about as long as the default run)
   gamma5:              # a gamma-1/5 camera response (the paper's Fig. 10): the learned CRF
     name: gamma5
     source:
