@@ -70,10 +70,11 @@ class TrainConfig(BaseModel):
         "event_expected and frame_clip_level 0.98, desk, seed 0, novel-view HDR PSNR against "
         "the defaults: over-exposed 27.77 -> 28.29 (173x130, 1200 steps), 31.20 -> 31.49 "
         "(346x260, 1900 steps), studio 23.11 -> 25.39 (173x130); under-exposed 27.36 -> "
-        "27.18 and 24.75 -> 26.22. The suite's --set rows (docs/benchmarks.md, session 21): "
-        "346x260 desk, 4 min, over-exposed -0.26, blur +1.65, under-exposed +1.23 dB; quick "
-        "desk+studio -0.19 / -0.24 / +1.49, gallery +0.53 / +2.01 / +0.96. Not yet a default: "
-        "it loses a little on over-exposed and the suite's tables would have to be rerun",
+        "27.18 and 24.75 -> 26.22. The suite's --set rows (docs/benchmarks.md): 346x260 desk, "
+        "4 min, over-exposed -0.26, blur +1.65, under-exposed +1.23 dB; quick, 400 steps "
+        "each (session 28), desk+studio -0.39 / -0.95 / +0.74, gallery +0.51 / -0.26 / "
+        "+0.62. No default: it helps dark recordings (ahead in 5 of the 6 quick under-exposed "
+        "runs) and loses on blur and on studio over-exposed",
     )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
