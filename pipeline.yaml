@@ -42,7 +42,10 @@ profiles:
     name: quick
     source:
       sim: {width: 173, height: 130}
-    train: {minutes: 2.5, iters: 600}
+    # the default schedule scaled to 600 steps of 2000 (L_e in over steps 90-180, the grid grown
+    # until 180, empty space skipped from 180): the default's would end as the run does
+    train: {minutes: 2.5, iters: 600, event_warmup: [90, 180], upsample_at: [45, 90, 135, 180],
+            occupancy_every: 60}
   # the default recording changed in one thing each, for the checks of docs/benchmarks.md that
   # the quick benchmark suite makes at 96 x 72 (each about as long as the default run)
   gamma5:              # a gamma-1/5 camera response (the paper's Fig. 10): the learned CRF

@@ -53,3 +53,26 @@ def test_a_negative_crf_shape_weight_is_named():
 def test_a_non_boolean_read_noise_setting_is_named():
     with pytest.raises(EvhdrError, match=r"^training setting frame_read_noise: .*valid boolean"):
         load_train_config(None, frame_read_noise="maybe")
+
+
+def test_a_schedule_longer_than_the_run_is_named():
+    # the default schedule (L_e in over steps 300-600, grid grown until 600) in a 600-step run
+    notes = load_train_config(None, iters=600).schedule_warnings()
+    assert [n.split(" ")[0] for n in notes] == [
+        "train.event_warmup",
+        "train.upsample_at",
+        "empty-space",
+    ]
+    assert "L_e never acts at its full weight" in notes[0]
+    assert load_train_config(None).schedule_warnings() == []  # 2000 steps
+    short = load_train_config(
+        None, iters=600, event_warmup=(90, 180), upsample_at=[45, 90, 135, 180], occupancy_every=60
+    )
+    assert short.schedule_warnings() == []
+    # what a run never uses is not warned about
+    assert (
+        load_train_config(
+            None, iters=600, w_event=0.0, upsample_at=[], occupancy_res=0
+        ).schedule_warnings()
+        == []
+    )

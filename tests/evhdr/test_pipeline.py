@@ -203,3 +203,12 @@ def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
         assert {**cfg["source"], "sim": None} == {**base["source"], "sim": None}
         for key in set(cfg) - {"name", "source"}:
             assert cfg[key] == base[key], (name, key)
+
+
+def test_the_quick_profile_fits_its_schedule_to_its_steps():
+    # the default schedule in 600 steps kept the quick run in its warm-up (20.94 dB, 24.00
+    # with the schedule scaled, session 29)
+    path = Path(__file__).resolve().parents[2] / "pipeline.yaml"
+    quick = load_pipeline(path, "quick").train
+    assert quick.iters < load_pipeline(path).train.iters
+    assert quick.schedule_warnings() == []
