@@ -253,31 +253,26 @@ class TrainConfig(BaseModel):
             return self.occupancy_from
         return max(self.event_warmup[1], self.occupancy_every)
 
-    def schedule_warnings(self) -> list[str]:
-        """What a run of ``iters`` steps never reaches of the step schedule (event_warmup,
-        upsample_at, the occupancy grid), one sentence each. The schedule is in steps and sized
-        for the default 2000; a shorter run that keeps it trains in its warm-up throughout
+    def schedule_warning(self) -> str | None:
+        """One sentence naming what a run of ``iters`` steps never reaches of the step schedule
+        (event_warmup, upsample_at, the occupancy grid), or None. The schedule is in steps and
+        sized for the default 2000; a shorter run that keeps it trains in its warm-up throughout
         (the quick profile, 600 steps, 173x130: 20.94 dB with it, 24.00 with it scaled to the
         run, session 29)."""
-        out = []
-        fix = "shorten the schedule to the run (the quick profile in pipeline.yaml shows how)"
+        late = []
         if self.w_event > 0 and self.event_warmup[1] >= self.iters:
-            out.append(
-                f"train.event_warmup ends at step {self.event_warmup[1]}, not before the last "
-                f"of {self.iters} steps, so L_e never acts at its full weight: {fix}"
-            )
+            late.append(f"L_e reaches its full weight at step {self.event_warmup[1]}")
         if self.field == "tensorf" and self.upsample_at and max(self.upsample_at) >= self.iters:
-            out.append(
-                f"train.upsample_at grows the grid until step {max(self.upsample_at)}, not "
-                f"before the last of {self.iters} steps, so the run ends as the grid reaches "
-                f"grid_res: {fix}"
-            )
+            late.append(f"the grid grows until step {max(self.upsample_at)}")
         if self.occupancy_res and self.occupancy_start >= self.iters:
-            out.append(
-                f"empty-space skipping starts at step {self.occupancy_start}, not before the "
-                f"last of {self.iters} steps, so the run never uses it: {fix}"
-            )
-        return out
+            late.append(f"empty space is skipped from step {self.occupancy_start}")
+        if not late:
+            return None
+        return (
+            f"the training schedule outlasts the run's {self.iters} steps ({', '.join(late)}): "
+            "scale event_warmup, upsample_at and occupancy_every to the run, as the quick "
+            "profile in pipeline.yaml does."
+        )
 
     @property
     def lr_start(self) -> float:

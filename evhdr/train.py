@@ -453,8 +453,8 @@ def train(
     callback=None,
 ) -> Trainer:
     """Train (or resume) a run in ``out``; returns the trainer holding the model."""
-    for w in cfg.schedule_warnings():
-        print(f"warning: {w}")
+    if note := cfg.schedule_warning():
+        print(f"warning: {note}")
     t = Trainer(dataset, out, cfg)
     ck = Path(out) / CHECKPOINT
     if resume:

@@ -57,22 +57,18 @@ def test_a_non_boolean_read_noise_setting_is_named():
 
 def test_a_schedule_longer_than_the_run_is_named():
     # the default schedule (L_e in over steps 300-600, grid grown until 600) in a 600-step run
-    notes = load_train_config(None, iters=600).schedule_warnings()
-    assert [n.split(" ")[0] for n in notes] == [
-        "train.event_warmup",
-        "train.upsample_at",
-        "empty-space",
-    ]
-    assert "L_e never acts at its full weight" in notes[0]
-    assert load_train_config(None).schedule_warnings() == []  # 2000 steps
+    note = load_train_config(None, iters=600).schedule_warning()
+    assert note is not None and note.startswith("the training schedule outlasts the run's 600")
+    for part in ("L_e reaches its full weight at step 600", "grid grows until step 600"):
+        assert part in note
+    assert "empty space is skipped from step 600" in note
+    assert load_train_config(None).schedule_warning() is None  # 2000 steps
     short = load_train_config(
         None, iters=600, event_warmup=(90, 180), upsample_at=[45, 90, 135, 180], occupancy_every=60
     )
-    assert short.schedule_warnings() == []
-    # what a run never uses is not warned about
-    assert (
-        load_train_config(
-            None, iters=600, w_event=0.0, upsample_at=[], occupancy_res=0
-        ).schedule_warnings()
-        == []
-    )
+    assert short.schedule_warning() is None
+    # only what the run uses is named
+    frames = load_train_config(None, iters=600, w_event=0.0, occupancy_res=0)
+    assert frames.schedule_warning() is not None and "L_e" not in frames.schedule_warning()
+    bare = load_train_config(None, iters=600, w_event=0.0, upsample_at=[], occupancy_res=0)
+    assert bare.schedule_warning() is None

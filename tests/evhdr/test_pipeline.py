@@ -211,4 +211,4 @@ def test_the_quick_profile_fits_its_schedule_to_its_steps():
     path = Path(__file__).resolve().parents[2] / "pipeline.yaml"
     quick = load_pipeline(path, "quick").train
     assert quick.iters < load_pipeline(path).train.iters
-    assert quick.schedule_warnings() == []
+    assert quick.schedule_warning() is None

@@ -428,3 +428,14 @@ def test_the_read_noise_model_trains_and_comes_back_with_the_run(tiny_dataset, t
     assert torch.equal(run.model.crf.ln_noise.detach().cpu(), trained)
     with torch.no_grad():  # G at zero exposure
         assert float(run.model.crf(torch.full((1, 3), -60.0)).abs().max()) < 1e-6
+
+
+def test_a_run_shorter_than_its_schedule_is_warned(tiny_dataset, tmp_path, capsys):
+    # the tiny schedule ends at step 120 (event_warmup): a 20-step run never reaches it
+    train(tiny_dataset["path"], tmp_path / "short", tiny_config(iters=20), progress=False)
+    out = capsys.readouterr().out
+    assert "warning: the training schedule outlasts the run's 20 steps" in out
+    assert "full weight at step 120" in out
+    fits = tiny_config(iters=20, event_warmup=(0, 5), upsample_at=[10], occupancy_every=10)
+    train(tiny_dataset["path"], tmp_path / "fits", fits, progress=False)
+    assert "warning" not in capsys.readouterr().out
