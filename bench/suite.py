@@ -68,7 +68,7 @@ from reconstruct.dataset import build_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = {  # width, height, training steps per method
-    "quick": (96, 72, 400),  # this 2-core CPU: 1.3-1.5 min a run, the suite 58 min (session 27)
+    "quick": (96, 72, 400),  # this 2-core CPU: 1-1.4 min a run, the suite 58 min (session 27)
     "full": (346, 260, 10_000),  # a GPU (not yet measured on one)
 }
 # 400 steps is what a one-minute run took on this CPU when the quick size had a wall-time budget:
