@@ -73,8 +73,11 @@ class TrainConfig(BaseModel):
         "27.18 and 24.75 -> 26.22. The suite's --set rows (docs/benchmarks.md): 346x260 desk, "
         "4 min, over-exposed -0.26, blur +1.65, under-exposed +1.23 dB; quick, 400 steps "
         "each (session 28), desk+studio -0.39 / -0.95 / +0.74, gallery +0.51 / -0.26 / "
-        "+0.62. No default: it helps dark recordings (ahead in 5 of the 6 quick under-exposed "
-        "runs) and loses on blur and on studio over-exposed",
+        "+0.62. Alone (session 29, quick, 400 steps, 24 runs): +0.56 dB mean, ahead in 16 "
+        "(over-exposed +1.22, blur -0.35, under-exposed +0.32 on desk+studio, gallery "
+        "+1.08); but on the default pipeline (346x260, 2000 steps) 30.69 -> 29.48. No "
+        "default: it carries the candidate's under-exposed gain (event_expected alone lost "
+        "there), and loses on blur and at the pipeline's size",
     )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
