@@ -42,10 +42,10 @@ profiles:
     name: quick
     source:
       sim: {width: 173, height: 130}
-    # the default schedule scaled to 600 steps of 2000 (L_e in over steps 90-180, the grid grown
-    # until 180, empty space skipped from 180): the default's would end as the run does
-    train: {minutes: 2.5, iters: 600, event_warmup: [90, 180], upsample_at: [45, 90, 135, 180],
-            occupancy_every: 60}
+    # the default schedule scaled to 1200 steps of 2000 (L_e in over steps 180-360, the grid
+    # grown until 360, empty space skipped from 360): the default's would end as a short run does
+    train: {minutes: 4, iters: 1200, event_warmup: [180, 360], upsample_at: [90, 180, 270, 360],
+            occupancy_every: 120}
   # the default recording changed in one thing each, for the checks of docs/benchmarks.md that
   # the quick benchmark suite makes at 96 x 72 (each about as long as the default run)
   gamma5:              # a gamma-1/5 camera response (the paper's Fig. 10): the learned CRF
