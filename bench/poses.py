@@ -41,7 +41,8 @@ def main() -> None:
         rot, pos = [], []  # the worst frame of each run (COLMAP is not bit-reproducible)
         for k in range(args.repeats):
             est = load_poses(tmp / f"poses{k}" / "transforms.json")
-            a = align_poses(est.c2w, ref.c2w[[index[int(t)] for t in est.timestamps_us]])
+            tgt = ref.c2w[[index[int(t)] for t in est.timestamps_us]]
+            a = align_poses(est.c2w, tgt, est.depth_range)
             rot.append(float(a["rot_err_deg"].max()))
             pos.append(100 * float(a["pos_err_frac"].max()))
             print(f"run {k}: rotation error max {rot[-1]:.3f} deg, position max {pos[-1]:.2f}%")

@@ -62,7 +62,7 @@ def evaluate(
         )
     est = data.c2w[common].double().numpy()
     ref = gt.c2w[[index[int(data.timestamps_us[k])] for k in common]]
-    a = align_poses(est, ref)  # ref = s R est + t
+    a = align_poses(est, ref, data.depth_range)  # ref = s R est + t
     s, M = a["scale"], a["matrix"]
     R, t = M[:, :3] / s, M[:, 3]
     train = set(run.cfg.train_frames(data.n_frames))

@@ -34,7 +34,7 @@ def test_colmap_poses_match_ground_truth(sim346):
     est, gt = load_poses(out / "transforms.json"), load_poses(sim346 / "rec_gt/transforms.json")
     assert len(est.timestamps_us) == 35 and est.depth_range is not None
     index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
-    a = align_poses(est.c2w, gt.c2w[[index[int(t)] for t in est.timestamps_us]])
+    a = align_poses(est.c2w, gt.c2w[[index[int(t)] for t in est.timestamps_us]], est.depth_range)
     rot, pos = a["rot_err_deg"], 100 * a["pos_err_frac"]
     print(
         f"COLMAP vs GT over 35 frames: rotation error max {rot.max():.2f} deg (median "
@@ -69,7 +69,7 @@ def test_dark_frames_register_on_the_contrast_equalised_retry(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["poses", "rec.aedat4", "rec_gt"]
     est, gt = load_poses(out / "transforms.json"), load_poses(tmp_path / "rec_gt/transforms.json")
     index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
-    a = align_poses(est.c2w, gt.c2w[[index[int(t)] for t in est.timestamps_us]])
+    a = align_poses(est.c2w, gt.c2w[[index[int(t)] for t in est.timestamps_us]], est.depth_range)
     print(f"rotation error median {np.median(a['rot_err_deg']):.2f} deg")
     assert np.median(a["rot_err_deg"]) < 1.0
 
@@ -98,6 +98,29 @@ def test_align_recovers_a_known_similarity():
     a = align_poses(src, gt)
     assert a["scale"] == pytest.approx(2.5, rel=1e-6)
     assert a["rot_err_deg"].max() < 1e-4 and a["pos_err"].max() < 1e-6
+
+
+def test_align_weighs_rotations_at_the_scene_depth():
+    """Centres off by a 1 deg turn of the path about its centroid (the trade of rotation for
+    translation a short baseline leaves COLMAP), orientations exact: fitted with the points
+    ahead at the trajectory's extent, every camera came out 0.36 deg off; at the scene's depth
+    (its depth range, here 3-10x the extent) 0.02 deg, as the renders need."""
+    from scipy.spatial.transform import Rotation
+
+    t = np.linspace(0, 1, 35)
+    gt = np.tile(np.eye(4), (35, 1, 1))
+    gt[:, :3, 3] = np.stack(
+        [0.2 * np.sin(2 * np.pi * t), 0.05 * t, 0.1 * np.cos(2 * np.pi * t)], -1
+    )
+    angles = np.stack([90 + 3 * np.sin(5 * t), 4 * np.cos(3 * t), 2 * t], -1)
+    gt[:, :3, :3] = Rotation.from_euler("xyz", angles, degrees=True).as_matrix()
+    src = gt.copy()
+    centroid = gt[:, :3, 3].mean(0)
+    turn = Rotation.from_euler("z", 1.0, degrees=True).as_matrix()
+    src[:, :3, 3] = (gt[:, :3, 3] - centroid) @ turn.T + centroid
+    assert np.median(align_poses(src, gt)["rot_err_deg"]) > 0.2
+    a = align_poses(src, gt, (1.4, 4.7))
+    assert a["rot_err_deg"].max() < 0.05 and a["pos_err_frac"].max() < 0.01
 
 
 def test_tum_trajectory_with_offset(tmp_path):

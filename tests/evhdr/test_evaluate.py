@@ -40,6 +40,7 @@ class ExactRun:
             height=img.shape[0],
             K=torch.eye(3),
             exposure_s=torch.full((len(run),), 0.01),
+            depth_range=tuple(float(v) / S for v in tr["depth_range"]),
         )
         self.cfg = TrainConfig(holdout_every=2)
         self.rendered = 0
@@ -103,6 +104,34 @@ def test_eval_sees_a_wrong_render(tiny_dataset):
     # the red maximum rendered 1.1x: above the ground truth's maximum, which the clip hides
     assert res["above_max"]["share"] > 0 and res["above_max"]["median_ratio"] > 1.0
     assert "above their view's ground-truth maximum" in to_markdown(res)
+
+
+def test_eval_renders_at_the_orientations_the_run_learned(tiny_dataset):
+    """The run's camera centres off by a 1 deg turn of its path (the trade of rotation for
+    translation a short baseline leaves COLMAP), its orientations exact: the ground-truth
+    poses it is asked to render come back in the run's orientations. With the alignment's
+    points ahead at the trajectory's extent instead of the scene's depth they came out 0.23 deg
+    off, a shift of the whole image."""
+    run = ExactRun(tiny_dataset["gt"])
+    c = run.data.c2w[:, :3, 3].numpy()
+    turn = Rotation.from_euler("z", 1.0, degrees=True).as_matrix()
+    run.data.c2w[:, :3, 3] = torch.from_numpy((c - c.mean(0)) @ turn.T + c.mean(0))
+    asked = []
+
+    def render(K, c2w, width, height):
+        d = (run.data.c2w[:, :3, 3] - c2w[:3, 3].double()).norm(dim=-1)
+        k = int(d.argmin())
+        asked.append((k, c2w[:3, :3].double().numpy()))
+        return read_exr(run.files[k])
+
+    run.render = render
+    evaluate(run, tiny_dataset["gt"], views="test")
+    errs = []
+    for k, R in asked:
+        rel = run.data.c2w[k, :3, :3].numpy().T @ R
+        errs.append(np.degrees(np.arccos(np.clip((np.trace(rel) - 1) / 2, -1, 1))))
+    print(f"rendered orientation error max {max(errs):.3f} deg")
+    assert len(asked) == run.data.n_frames // 2 and max(errs) < 0.1
 
 
 def test_crf_error_counts_only_the_exposures_the_views_cover():
