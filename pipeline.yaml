@@ -60,6 +60,7 @@ profiles:
     name: blur
     source:
       sim: {preset: blur}
+    poses: {deblur: true}   # COLMAP on frames deblurred by their events (as for any blurred recording)
   under-exposed:       # the paper's under-exposed dataset: short exposures, more read noise
     name: under-exposed
     source:

@@ -25,12 +25,24 @@ def poses_cmd(
     frames: int = typer.Option(35, "--frames", help="frames to pick, evenly in time"),
     skip_blurry: bool = typer.Option(False, help="take the sharpest of each pick's neighbours"),
     allow_drop: bool = typer.Option(False, help="keep going when some frames do not register"),
+    deblur: bool = typer.Option(
+        False, help="deblur each frame with its intra-exposure events first (blurred frames)"
+    ),
+    theta: float = typer.Option(0.3, "--theta", min=1e-3, help="contrast threshold for --deblur"),
 ) -> None:
     """Estimate camera poses with COLMAP (intrinsics held fixed)."""
     from calibrate.camera import load_camera
     from calibrate.colmap import estimate_poses
 
-    r = estimate_poses(recording, load_camera(camera), out, frames, skip_blurry, allow_drop)
+    r = estimate_poses(
+        recording,
+        load_camera(camera),
+        out,
+        frames,
+        skip_blurry,
+        allow_drop,
+        deblur_theta=theta if deblur else None,
+    )
     t = r.timings_s
     typer.echo(
         f"registered {len(r.registered)} of {r.requested} frames "

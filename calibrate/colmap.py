@@ -1,9 +1,9 @@
 """Camera poses with COLMAP (pycolmap): frames picked evenly in time, undistorted, SIFT on
 the CPU, exhaustive matching (sequential for long videos), incremental mapping with the
 intrinsics held fixed; when frames do not register, all of it once more on contrast-equalised
-(CLAHE) grey images, keeping the attempt that registers more. COLMAP's camera axes are
-OpenCV's, and its pixel convention (centres at i + 0.5) is ours, so K passes through
-unchanged."""
+(CLAHE) grey images, keeping the attempt that registers more. Optionally each frame is first
+deblurred with its intra-exposure events. COLMAP's camera axes are OpenCV's, and its pixel
+convention (centres at i + 0.5) is ours, so K passes through unchanged."""
 
 from __future__ import annotations
 
@@ -19,6 +19,10 @@ from calibrate.camera import Camera
 from calibrate.poses import write_transforms
 from capture.aedat4 import read_aedat4
 from capture.errors import EvhdrError
+from reconstruct.slicing import exposure_blur
+
+DEBLUR_GAMMA = 2.2  # the response assumed to take a frame to linear for the deblur
+DEBLUR_CLIP = (0.2, 5.0)  # bounds on the blur factor: a noise or hot pixel's events stay local
 
 
 @dataclass
@@ -30,7 +34,7 @@ class PoseResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     mean_reprojection_px: float = 0.0
     features: dict[int, int] = field(default_factory=dict)
-    images: str = "as recorded"  # or "CLAHE (retry)": what COLMAP's SIFT saw
+    images: str = "as recorded"  # or "CLAHE (retry)", "deblurred ...": what COLMAP's SIFT saw
 
 
 def load_pycolmap():
@@ -41,6 +45,22 @@ def load_pycolmap():
     import pycolmap
 
     return pycolmap
+
+
+def event_deblurred(
+    img: np.ndarray, events: np.ndarray, start_us: int, exposure_us: int, theta: float
+) -> np.ndarray:
+    """A frame [H, W(, C)] uint8 brought back to its exposure start with the events inside its
+    exposure (EDI: the frame records the start's radiance times the paper's Eq. 7 blur factor
+    E, per pixel from that pixel's events; reconstruct.slicing.exposure_blur). The response is
+    taken as gamma 2.2 to go to linear and back, E clipped to [0.2, 5]. A pixel's factor
+    applies to all its channels, though its events saw only its Bayer channel."""
+    h, w = img.shape[:2]
+    e = np.clip(exposure_blur(events, start_us, exposure_us, w, h, theta), *DEBLUR_CLIP)
+    if img.ndim == 3:
+        e = e[..., None]
+    lin = (img.astype(np.float64) / 255.0) ** DEBLUR_GAMMA
+    return np.clip(255.0 * (lin / e) ** (1 / DEBLUR_GAMMA) + 0.5, 0, 255).astype(np.uint8)
 
 
 def sharpness(img: np.ndarray) -> float:
@@ -71,7 +91,11 @@ def estimate_poses(
     n_frames: int = 35,
     skip_blurry: bool = False,
     allow_drop: bool = False,
+    deblur_theta: float | None = None,
 ) -> PoseResult:
+    """``deblur_theta``: deblur each frame with its intra-exposure events at this contrast
+    threshold (``event_deblurred``) before SIFT, so the poses are the exposure starts'; None:
+    the frames as recorded, whose poses (mid-exposure) are re-timed to the exposure starts."""
     pycolmap = load_pycolmap()
     pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
     out = Path(out)
@@ -79,7 +103,7 @@ def estimate_poses(
     first = out.with_name(out.name + ".partial-first")
     for d in (tmp, first):
         shutil.rmtree(d, ignore_errors=True)
-    rec = read_aedat4(recording, need_frames=True)
+    rec = read_aedat4(recording, need_frames=True, need_events=deblur_theta is not None)
     if (rec.width, rec.height) != (camera.width, camera.height):
         raise EvhdrError(
             f"camera is {camera.width}x{camera.height} but {recording} is "
@@ -94,6 +118,9 @@ def estimate_poses(
         img = rec.frames[i]
         if img.dtype != np.uint8:
             img = (img / 257).astype(np.uint8)
+        if deblur_theta is not None:
+            s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])
+            img = event_deblurred(img, rec.events, s, dt, deblur_theta)
         if camera.distorted:
             img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
         name = f"{int(rec.frame_t_us[i])}.png"
@@ -101,7 +128,7 @@ def estimate_poses(
         names[name] = int(rec.frame_t_us[i])
         exposure_of[int(rec.frame_t_us[i])] = int(rec.frame_exposure_us[i])
     model, features, timings = _sfm(pycolmap, tmp, images, names, pin)
-    contrast = "as recorded"
+    contrast = "as recorded" if deblur_theta is None else "deblurred by events"
     if _registered(model) < len(images):
         # Dark or flat frames: on the simulator's under-exposed recording (346 x 260, 0.6 ms,
         # median grey 24 of 255) COLMAP registered 3 of 35 frames as recorded, and all 35 on
@@ -113,7 +140,8 @@ def estimate_poses(
         grey = {n: clahe.apply(_grey(img)) for n, img in images.items()}
         model2, features2, timings2 = _sfm(pycolmap, tmp, grey, names, pin)
         if _registered(model2) > _registered(model):
-            model, features, contrast = model2, features2, "CLAHE (retry)"
+            model, features = model2, features2
+            contrast = "CLAHE (retry)" if deblur_theta is None else f"{contrast}, CLAHE (retry)"
             timings = {**timings2, "first_attempt_s": sum(timings.values())}
             shutil.rmtree(first)
         else:
@@ -140,7 +168,9 @@ def estimate_poses(
             "Try more texture, less blur or more frames, or allow dropping them."
         )
     ts = np.array(sorted(reg))
-    c2w = _at_exposure_start(ts, np.stack([reg[t] for t in ts]), exposure_of)
+    c2w = np.stack([reg[t] for t in ts])
+    if deblur_theta is None:  # a deblurred frame shows its exposure start already
+        c2w = _at_exposure_start(ts, c2w, exposure_of)
     depth_range = _depth_range(model, reg, names)
     model_dir = tmp / "sparse" / "model"
     model_dir.mkdir()

@@ -174,6 +174,7 @@ class Pipeline:
             p.frames,
             p.skip_blurry,
             p.allow_drop,
+            deblur_theta=self.cfg.slice.theta if p.deblur else None,
         )
         shutil.move(str(tmp / "colmap" / "transforms.json"), tmp / "transforms.json")
         return {
@@ -270,6 +271,7 @@ class Pipeline:
             keys["record"],
             c.calibration.model_dump(),
             c.poses.model_dump(),
+            c.slice.theta if c.poses.deblur else None,  # the deblur's threshold
             _sha256(c.poses.file) if c.poses.file and c.poses.file.exists() else None,
             _sha256(c.calibration.camera)
             if c.calibration.camera and c.calibration.camera.exists()

@@ -187,7 +187,8 @@ def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
 
 def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
     # the benchmark checks' profiles: each writes its own run folder and differs from the
-    # default in the one simulator setting its comment names (a wrong key fails on load)
+    # default in the one simulator setting its comment names (a wrong key fails on load); the
+    # blur profile also deblurs its frames for COLMAP, as a user would on blurred frames
     path = Path(__file__).resolve().parents[2] / "pipeline.yaml"
     base = load_pipeline(path).model_dump()
     changed = {
@@ -196,13 +197,15 @@ def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
         "blur": {"preset": "blur"},
         "under-exposed": {"preset": "under-exposed"},
     }
+    also = {"blur": {"poses": {"deblur": True}}}
     for name, sim in changed.items():
         cfg = load_pipeline(path, name).model_dump()
         assert cfg["name"] == name
         assert cfg["source"]["sim"] == {**base["source"]["sim"], **sim}
         assert {**cfg["source"], "sim": None} == {**base["source"], "sim": None}
         for key in set(cfg) - {"name", "source"}:
-            assert cfg[key] == base[key], (name, key)
+            extra = also.get(name, {}).get(key)
+            assert cfg[key] == (base[key] if extra is None else {**base[key], **extra}), (name, key)
 
 
 def test_the_quick_profile_fits_its_schedule_to_its_steps():
