@@ -131,8 +131,10 @@ def evaluate(
         "alignment": {
             "scale": s,
             "rot_err_deg_max": float(a["rot_err_deg"].max()),
+            "rot_err_deg_median": float(np.median(a["rot_err_deg"])),
             "pos_err_max": float(a["pos_err"].max()),
             "pos_err_frac_max": float(a["pos_err_frac"].max()),
+            "pos_err_frac_median": float(np.median(a["pos_err_frac"])),
             "frames": len(common),
         },
         "set": views,
@@ -250,9 +252,11 @@ def to_markdown(res: dict) -> str:
     a = res["alignment"]
     lines.append("")
     lines.append(
-        f"Alignment (Sim3 on {a['frames']} camera centres): scale {a['scale']:.4g}, "
-        f"max rotation error {a['rot_err_deg_max']:.3f} deg, max position error "
-        f"{a['pos_err_max']:.4g} ({100 * a['pos_err_frac_max']:.2f}% of the extent)."
+        f"Alignment (Sim3 on {a['frames']} cameras, rotations weighed at the scene's depth): "
+        f"scale {a['scale']:.4g}, rotation error median {a['rot_err_deg_median']:.3f} / max "
+        f"{a['rot_err_deg_max']:.3f} deg, position error median "
+        f"{100 * a['pos_err_frac_median']:.2f}% / max {100 * a['pos_err_frac_max']:.2f}% of the "
+        f"extent (max {a['pos_err_max']:.4g})."
     )
     for k in sorted(k for k in m if k.startswith("ldr_psnr_")):
         us = k.rsplit("_", 1)[1]

@@ -71,6 +71,8 @@ def test_eval_recovers_a_known_similarity_and_perfect_figures(tiny_dataset):
     print(f"recovered scale {a['scale']:.6f} (true {S}), rot err {a['rot_err_deg_max']:.2e} deg")
     assert abs(a["scale"] - S) < 1e-6 * S
     assert a["rot_err_deg_max"] < 1e-4 and a["pos_err_frac_max"] < 1e-6
+    assert a["rot_err_deg_median"] <= a["rot_err_deg_max"]
+    assert a["pos_err_frac_median"] <= a["pos_err_frac_max"]
     assert run.rendered == len(res["views"]) == run.data.n_frames // 2
     m = res["mean"]
     assert res["scale"] == 1.0
@@ -125,7 +127,9 @@ def test_eval_renders_at_the_orientations_the_run_learned(tiny_dataset):
         return read_exr(run.files[k])
 
     run.render = render
-    evaluate(run, tiny_dataset["gt"], views="test")
+    res = evaluate(run, tiny_dataset["gt"], views="test")
+    assert res["alignment"]["rot_err_deg_max"] < 0.1
+    assert "rotation error median" in to_markdown(res)
     errs = []
     for k, R in asked:
         rel = run.data.c2w[k, :3, :3].numpy().T @ R
