@@ -41,7 +41,8 @@ def poses_cmd(
         frames,
         skip_blurry,
         allow_drop,
-        deblur_theta=theta if deblur else None,
+        deblur=deblur,
+        theta=theta,
     )
     t = r.timings_s
     typer.echo(

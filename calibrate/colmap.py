@@ -23,6 +23,9 @@ from reconstruct.slicing import exposure_blur
 
 DEBLUR_GAMMA = 2.2  # the response assumed to take a frame to linear for the deblur
 DEBLUR_CLIP = (0.2, 5.0)  # bounds on the blur factor: a noise or hot pixel's events stay local
+# above this frame_blur, poses say the frames look motion-blurred: the simulator's blur
+# recording (30 ms, fast shaky motion) gives 0.18, its 10 ms default 0.006, gallery 0.007
+BLUR_HINT = 0.05
 
 
 @dataclass
@@ -35,6 +38,7 @@ class PoseResult:
     mean_reprojection_px: float = 0.0
     features: dict[int, int] = field(default_factory=dict)
     images: str = "as recorded"  # or "CLAHE (retry)", "deblurred ...": what COLMAP's SIFT saw
+    blur: float = 0.0  # frame_blur's median over the picked frames
 
 
 def load_pycolmap():
@@ -61,6 +65,16 @@ def event_deblurred(
         e = e[..., None]
     lin = (img.astype(np.float64) / 255.0) ** DEBLUR_GAMMA
     return np.clip(255.0 * (lin / e) ** (1 / DEBLUR_GAMMA) + 0.5, 0, 255).astype(np.uint8)
+
+
+def frame_blur(
+    events: np.ndarray, start_us: int, exposure_us: int, w: int, h: int, theta: float
+) -> float:
+    """How far the radiance moves within one exposure, from its events: the mean over the
+    pixels of |ln E|, E the paper's Eq. 7 blur factor (0 for a still scene; 0.1 is a mean
+    change of about 10%)."""
+    e = exposure_blur(events, start_us, exposure_us, w, h, theta)
+    return float(np.mean(np.abs(np.log(np.maximum(e, 1e-6)))))
 
 
 def sharpness(img: np.ndarray) -> float:
@@ -91,11 +105,13 @@ def estimate_poses(
     n_frames: int = 35,
     skip_blurry: bool = False,
     allow_drop: bool = False,
-    deblur_theta: float | None = None,
+    deblur: bool = False,
+    theta: float = 0.3,
 ) -> PoseResult:
-    """``deblur_theta``: deblur each frame with its intra-exposure events at this contrast
-    threshold (``event_deblurred``) before SIFT, so the poses are the exposure starts'; None:
-    the frames as recorded, whose poses (mid-exposure) are re-timed to the exposure starts."""
+    """``deblur``: deblur each frame with its intra-exposure events at contrast threshold
+    ``theta`` (``event_deblurred``) before SIFT, so the poses are the exposure starts'; else
+    the frames as recorded, whose poses (mid-exposure) are re-timed to the exposure starts,
+    with a warning when they look motion-blurred (``frame_blur`` above BLUR_HINT)."""
     pycolmap = load_pycolmap()
     pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
     out = Path(out)
@@ -103,7 +119,7 @@ def estimate_poses(
     first = out.with_name(out.name + ".partial-first")
     for d in (tmp, first):
         shutil.rmtree(d, ignore_errors=True)
-    rec = read_aedat4(recording, need_frames=True, need_events=deblur_theta is not None)
+    rec = read_aedat4(recording, need_frames=True, need_events=True)
     if (rec.width, rec.height) != (camera.width, camera.height):
         raise EvhdrError(
             f"camera is {camera.width}x{camera.height} but {recording} is "
@@ -112,23 +128,32 @@ def estimate_poses(
     idx = pick_frames(rec.frame_t_us, rec.frames, n_frames, skip_blurry)
     pin = camera.undistorted()
     images: dict[str, np.ndarray] = {}
+    blurs: list[float] = []
     names: dict[str, int] = {}
     exposure_of: dict[int, int] = {}
     for i in idx:
         img = rec.frames[i]
         if img.dtype != np.uint8:
             img = (img / 257).astype(np.uint8)
-        if deblur_theta is not None:
-            s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])
-            img = event_deblurred(img, rec.events, s, dt, deblur_theta)
+        s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])
+        blurs.append(frame_blur(rec.events, s, dt, rec.width, rec.height, theta))
+        if deblur:
+            img = event_deblurred(img, rec.events, s, dt, theta)
         if camera.distorted:
             img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
         name = f"{int(rec.frame_t_us[i])}.png"
         images[name] = img
         names[name] = int(rec.frame_t_us[i])
         exposure_of[int(rec.frame_t_us[i])] = int(rec.frame_exposure_us[i])
+    blur = float(np.median(blurs))
+    if blur > BLUR_HINT and not deblur:
+        print(
+            f"warning: the frames look motion-blurred (their radiance moves by {blur:.2f} in "
+            "log within an exposure, a median of the events' blur factor); COLMAP places "
+            "blurred frames better deblurred: --deblur, or poses: {deblur: true}."
+        )
     model, features, timings = _sfm(pycolmap, tmp, images, names, pin)
-    contrast = "as recorded" if deblur_theta is None else "deblurred by events"
+    contrast = "deblurred by events" if deblur else "as recorded"
     if _registered(model) < len(images):
         # Dark or flat frames: on the simulator's under-exposed recording (346 x 260, 0.6 ms,
         # median grey 24 of 255) COLMAP registered 3 of 35 frames as recorded, and all 35 on
@@ -141,7 +166,7 @@ def estimate_poses(
         model2, features2, timings2 = _sfm(pycolmap, tmp, grey, names, pin)
         if _registered(model2) > _registered(model):
             model, features = model2, features2
-            contrast = "CLAHE (retry)" if deblur_theta is None else f"{contrast}, CLAHE (retry)"
+            contrast = f"{contrast}, CLAHE (retry)" if deblur else "CLAHE (retry)"
             timings = {**timings2, "first_attempt_s": sum(timings.values())}
             shutil.rmtree(first)
         else:
@@ -169,7 +194,7 @@ def estimate_poses(
         )
     ts = np.array(sorted(reg))
     c2w = np.stack([reg[t] for t in ts])
-    if deblur_theta is None:  # a deblurred frame shows its exposure start already
+    if not deblur:  # a deblurred frame shows its exposure start already
         c2w = _at_exposure_start(ts, c2w, exposure_of)
     depth_range = _depth_range(model, reg, names)
     model_dir = tmp / "sparse" / "model"
@@ -202,7 +227,7 @@ def estimate_poses(
         shutil.rmtree(out)
     tmp.rename(out)
     return PoseResult(
-        out, len(names), [int(t) for t in ts], missing, timings, err, features, contrast
+        out, len(names), [int(t) for t in ts], missing, timings, err, features, contrast, blur
     )
 
 

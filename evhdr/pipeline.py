@@ -174,7 +174,8 @@ class Pipeline:
             p.frames,
             p.skip_blurry,
             p.allow_drop,
-            deblur_theta=self.cfg.slice.theta if p.deblur else None,
+            deblur=p.deblur,
+            theta=self.cfg.slice.theta,
         )
         shutil.move(str(tmp / "colmap" / "transforms.json"), tmp / "transforms.json")
         return {
@@ -185,6 +186,7 @@ class Pipeline:
             "timings_s": r.timings_s,
             "mean_reprojection_px": r.mean_reprojection_px,
             "images": r.images,
+            "frame_blur": r.blur,
         }
 
     def slice(self, tmp: Path, record_dir: Path, poses_dir: Path) -> dict:
@@ -271,7 +273,7 @@ class Pipeline:
             keys["record"],
             c.calibration.model_dump(),
             c.poses.model_dump(),
-            c.slice.theta if c.poses.deblur else None,  # the deblur's threshold
+            c.slice.theta,  # the deblur's and the blur warning's threshold
             _sha256(c.poses.file) if c.poses.file and c.poses.file.exists() else None,
             _sha256(c.calibration.camera)
             if c.calibration.camera and c.calibration.camera.exists()

@@ -20,17 +20,18 @@ def sim346(tmp_path_factory):
     return folder
 
 
-def _poses_cli(sim: Path, out: Path, *extra: str) -> None:
-    """`evhdr calibrate poses` on the simulated recording, with its true camera."""
+def _poses_cli(sim: Path, out: Path, *extra: str) -> str:
+    """`evhdr calibrate poses` on the simulated recording, with its true camera; its output."""
     camera = str(sim / "rec_gt" / "transforms.json")
     args = ["calibrate", "poses", str(sim / "rec.aedat4"), "--camera", camera, "--out", str(out)]
     res = CliRunner().invoke(app, [*args, *extra])
     assert res.exit_code == 0, res.output
+    return res.output
 
 
 def test_colmap_poses_match_ground_truth(sim346):
     out = sim346 / "poses"
-    _poses_cli(sim346, out)
+    output = _poses_cli(sim346, out)
     est, gt = load_poses(out / "transforms.json"), load_poses(sim346 / "rec_gt/transforms.json")
     assert len(est.timestamps_us) == 35 and est.depth_range is not None
     index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
@@ -48,6 +49,7 @@ def test_colmap_poses_match_ground_truth(sim346):
     meta = json.loads((out / "transforms.json").read_text())
     assert meta["normalisation"]["scale"] == 1.0 and meta["colmap"]["registered"] == 35
     assert meta["colmap"]["images"] == "as recorded"  # no retry where every frame registers
+    assert "motion-blurred" not in output  # 10 ms frames of a slow camera: sharp
 
 
 def test_dark_frames_register_on_the_contrast_equalised_retry(tmp_path):
@@ -93,7 +95,7 @@ def test_event_deblur_brings_a_frame_back_to_its_exposure_start():
     assert np.array_equal(np.delete(out.reshape(-1, 3), 8, 0), np.delete(img.reshape(-1, 3), 8, 0))
 
 
-def test_event_deblur_sharpens_colmap_on_blurred_frames(tmp_path):
+def test_event_deblur_sharpens_colmap_on_blurred_frames(tmp_path, capsys):
     """The simulator's blur recording (30 ms exposures, fast shaky motion): COLMAP on the frames
     deblurred by their events places the cameras better than on the frames as recorded (2 s,
     35 frames: rotation median 0.71 -> 0.19 deg). Both poses are at the exposure starts."""
@@ -106,9 +108,11 @@ def test_event_deblur_sharpens_colmap_on_blurred_frames(tmp_path):
     cam = load_camera(tmp_path / "rec_gt" / "transforms.json")
     index = {int(t): i for i, t in enumerate(gt.timestamps_us)}
     rot = {}
-    for name, theta in (("as recorded", None), ("deblurred by events", 0.3)):
-        r = estimate_poses(rec, cam, tmp_path / name, 20, deblur_theta=theta)
-        assert r.images == name and len(r.registered) == 20
+    for name, deblur in (("as recorded", False), ("deblurred by events", True)):
+        r = estimate_poses(rec, cam, tmp_path / name, 20, deblur=deblur)
+        assert r.images == name and len(r.registered) == 20 and r.blur > 0.1
+        warned = "warning: the frames look motion-blurred" in capsys.readouterr().out
+        assert warned != deblur  # the hint only where the frames are used as recorded
         est = load_poses(tmp_path / name / "transforms.json")
         ref = gt.c2w[[index[int(t)] for t in est.timestamps_us]]
         rot[name] = float(np.median(align_poses(est.c2w, ref, est.depth_range)["rot_err_deg"]))
