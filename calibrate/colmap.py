@@ -119,7 +119,8 @@ def estimate_poses(
     first = out.with_name(out.name + ".partial-first")
     for d in (tmp, first):
         shutil.rmtree(d, ignore_errors=True)
-    rec = read_aedat4(recording, need_frames=True, need_events=True)
+    # events for the deblur, and for the blur check where the recording has them
+    rec = read_aedat4(recording, need_frames=True, need_events=deblur)
     if (rec.width, rec.height) != (camera.width, camera.height):
         raise EvhdrError(
             f"camera is {camera.width}x{camera.height} but {recording} is "

@@ -80,7 +80,7 @@ def test_event_deblur_brings_a_frame_back_to_its_exposure_start():
     """A pixel whose radiance rose by exp(theta) halfway through the exposure (one ON event)
     records the mean of the two levels; deblurred it reads the start's level again, through
     the gamma-2.2 response. A pixel with no events is left as it was."""
-    from calibrate.colmap import event_deblurred
+    from calibrate.colmap import event_deblurred, frame_blur
     from capture.recording import EVENT_DTYPE
 
     theta, start, dt = 0.3, 1_000, 20_000
@@ -93,6 +93,9 @@ def test_event_deblur_brings_a_frame_back_to_its_exposure_start():
     want = 255 * 0.2 ** (1 / 2.2)
     assert abs(int(out[1, 2, 0]) - want) <= 1 and int(img[1, 2, 0]) - want > 8
     assert np.array_equal(np.delete(out.reshape(-1, 3), 8, 0), np.delete(img.reshape(-1, 3), 8, 0))
+    # the blur check: about half the exposure at exp(theta) over 24 pixels; none without events
+    assert frame_blur(ev, start, dt, 6, 4, theta) > 0
+    assert frame_blur(np.zeros(0, EVENT_DTYPE), start, dt, 6, 4, theta) == 0.0
 
 
 def test_event_deblur_sharpens_colmap_on_blurred_frames(tmp_path, capsys):
