@@ -51,30 +51,25 @@ def load_pycolmap():
     return pycolmap
 
 
-def event_deblurred(
-    img: np.ndarray, events: np.ndarray, start_us: int, exposure_us: int, theta: float
-) -> np.ndarray:
-    """A frame [H, W(, C)] uint8 brought back to its exposure start with the events inside its
-    exposure (EDI: the frame records the start's radiance times the paper's Eq. 7 blur factor
-    E, per pixel from that pixel's events; reconstruct.slicing.exposure_blur). The response is
-    taken as gamma 2.2 to go to linear and back, E clipped to [0.2, 5]. A pixel's factor
-    applies to all its channels, though its events saw only its Bayer channel."""
-    h, w = img.shape[:2]
-    e = np.clip(exposure_blur(events, start_us, exposure_us, w, h, theta), *DEBLUR_CLIP)
+def event_deblurred(img: np.ndarray, blur: np.ndarray) -> np.ndarray:
+    """A frame [H, W(, C)] uint8 brought back to its exposure start with its blur factor
+    ``blur`` [H, W] (EDI: the frame records the start's radiance times the paper's Eq. 7 factor
+    E, per pixel from that pixel's events inside the exposure; reconstruct.slicing.
+    exposure_blur). The response is taken as gamma 2.2 to go to linear and back, E clipped to
+    [0.2, 5]. A pixel's factor applies to all its channels, though its events saw only its
+    Bayer channel."""
+    e = np.clip(blur, *DEBLUR_CLIP)
     if img.ndim == 3:
         e = e[..., None]
     lin = (img.astype(np.float64) / 255.0) ** DEBLUR_GAMMA
     return np.clip(255.0 * (lin / e) ** (1 / DEBLUR_GAMMA) + 0.5, 0, 255).astype(np.uint8)
 
 
-def frame_blur(
-    events: np.ndarray, start_us: int, exposure_us: int, w: int, h: int, theta: float
-) -> float:
-    """How far the radiance moves within one exposure, from its events: the mean over the
-    pixels of |ln E|, E the paper's Eq. 7 blur factor (0 for a still scene; 0.1 is a mean
-    change of about 10%)."""
-    e = exposure_blur(events, start_us, exposure_us, w, h, theta)
-    return float(np.mean(np.abs(np.log(np.maximum(e, 1e-6)))))
+def frame_blur(blur: np.ndarray) -> float:
+    """How far the radiance moves within one exposure, from its blur factor E [H, W] (the
+    paper's Eq. 7, from the events): the mean over the pixels of |ln E| (0 for a still scene;
+    0.1 is a mean change of about 10%)."""
+    return float(np.mean(np.abs(np.log(np.maximum(blur, 1e-6)))))
 
 
 def sharpness(img: np.ndarray) -> float:
@@ -137,9 +132,10 @@ def estimate_poses(
         if img.dtype != np.uint8:
             img = (img / 257).astype(np.uint8)
         s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])
-        blurs.append(frame_blur(rec.events, s, dt, rec.width, rec.height, theta))
+        e = exposure_blur(rec.events, s, dt, rec.width, rec.height, theta)
+        blurs.append(frame_blur(e))
         if deblur:
-            img = event_deblurred(img, rec.events, s, dt, theta)
+            img = event_deblurred(img, e)
         if camera.distorted:
             img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
         name = f"{int(rec.frame_t_us[i])}.png"

@@ -55,7 +55,7 @@ class PosesConfig(Strict):
         description="colmap: deblur each frame with its intra-exposure events (at the slice "
         "stage's theta, the response taken as gamma 2.2) before SIFT; for motion-blurred "
         "frames. Measured on the simulator's blur recording (346x260, 30 ms), COLMAP's "
-        "rotation error median / max 0.71 / 2.26 -> 0.19 / 0.43 deg (gamma-1/5 response: "
+        "rotation error median / max 0.71 / 2.26 -> 0.19 / 0.48 deg (gamma-1/5 response: "
         "0.71 / 2.11 -> 0.34 / 0.58; an S-shaped one: 0.76 / 2.26 -> 0.72 / 1.48); on the "
         "default 10 ms recording 0.030 / 0.071 -> 0.044 / 0.078, so it is off by default",
     )

@@ -82,6 +82,7 @@ def test_event_deblur_brings_a_frame_back_to_its_exposure_start():
     the gamma-2.2 response. A pixel with no events is left as it was."""
     from calibrate.colmap import event_deblurred, frame_blur
     from capture.recording import EVENT_DTYPE
+    from reconstruct.slicing import exposure_blur
 
     theta, start, dt = 0.3, 1_000, 20_000
     r0 = np.full((4, 6), 0.2)
@@ -89,13 +90,13 @@ def test_event_deblur_brings_a_frame_back_to_its_exposure_start():
     blurred[1, 2] *= 0.5 + 0.5 * np.exp(theta)
     img = np.repeat(np.round(255 * blurred ** (1 / 2.2))[..., None], 3, -1).astype(np.uint8)
     ev = np.array([(start + dt // 2, 2, 1, 1), (start + dt + 5, 4, 3, 1)], EVENT_DTYPE)
-    out = event_deblurred(img, ev, start, dt, theta)
+    out = event_deblurred(img, exposure_blur(ev, start, dt, 6, 4, theta))
     want = 255 * 0.2 ** (1 / 2.2)
     assert abs(int(out[1, 2, 0]) - want) <= 1 and int(img[1, 2, 0]) - want > 8
     assert np.array_equal(np.delete(out.reshape(-1, 3), 8, 0), np.delete(img.reshape(-1, 3), 8, 0))
     # the blur check: about half the exposure at exp(theta) over 24 pixels; none without events
-    assert frame_blur(ev, start, dt, 6, 4, theta) > 0
-    assert frame_blur(np.zeros(0, EVENT_DTYPE), start, dt, 6, 4, theta) == 0.0
+    assert frame_blur(exposure_blur(ev, start, dt, 6, 4, theta)) > 0
+    assert frame_blur(exposure_blur(np.zeros(0, EVENT_DTYPE), start, dt, 6, 4, theta)) == 0.0
 
 
 def test_event_deblur_sharpens_colmap_on_blurred_frames(tmp_path, capsys):
