@@ -124,6 +124,32 @@ def test_event_deblur_sharpens_colmap_on_blurred_frames(tmp_path, capsys):
     assert rot["deblurred by events"] < 0.7 * rot["as recorded"]
 
 
+def test_a_recording_without_events_gets_poses_but_no_deblur(sim346, tmp_path):
+    """COLMAP needs frames only: a frames-only copy of the recording registers (68a6860 asked
+    for events on every poses run and refused it); --deblur names the missing event stream."""
+    from capture.aedat4 import read_aedat4, write_aedat4
+    from capture.recording import Recording
+
+    rec = read_aedat4(sim346 / "rec.aedat4", need_frames=True)
+    frames_only = Recording(
+        rec.camera_name,
+        rec.width,
+        rec.height,
+        frames=rec.frames,
+        frame_t_us=rec.frame_t_us,
+        frame_exposure_us=rec.frame_exposure_us,
+    )
+    path = write_aedat4(frames_only, tmp_path / "frames.aedat4")
+    camera = str(sim346 / "rec_gt" / "transforms.json")
+    args = ["calibrate", "poses", str(path), "--camera", camera, "--frames", "10"]
+    res = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "poses")])
+    assert res.exit_code == 0, res.output
+    assert "registered 10 of 10 frames" in res.output
+    res = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "deblurred"), "--deblur"])
+    assert res.exit_code != 0 and "no event stream" in res.output
+    assert "Traceback" not in res.output and not (tmp_path / "deblurred").exists()
+
+
 def test_colmap_poses_are_the_same_run_after_run(sim346):
     """Two runs on one recording give the same poses, bit for bit (with several threads for
     feature extraction and matching they moved by up to 0.01 between runs)."""
