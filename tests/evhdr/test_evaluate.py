@@ -155,3 +155,17 @@ def test_crf_error_counts_only_the_exposures_the_views_cover():
 
     assert crf_error(Run(), table, 1.0, covered) < 1e-9
     assert crf_error(Run(), table, 1.0) > 0.1  # over the whole unclipped table it is wrong
+
+
+def test_eval_against_a_folder_that_is_not_ground_truth_says_so(tmp_path):
+    from typer.testing import CliRunner
+
+    from evhdr.cli import app
+
+    out = tmp_path / "metrics.json"
+    res = CliRunner().invoke(
+        app, ["eval", str(tmp_path), "--gt", str(tmp_path), "--json", str(out)]
+    )
+    assert res.exit_code == 1 and "no transforms.json" in res.output, res.output
+    assert "docs/ground-truth.md" in res.output and "Traceback" not in res.output
+    assert not out.exists()

@@ -215,3 +215,25 @@ def test_the_quick_profile_fits_its_schedule_to_its_steps():
     quick = load_pipeline(path, "quick").train
     assert quick.iters < load_pipeline(path).train.iters
     assert quick.schedule_warning() is None
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (None, "no such pipeline file"),
+        (": : :\n", "not valid YAML"),
+        ("name: x\ntrain: {iterz: 3}\n", "train.iterz: Extra inputs are not permitted"),
+        ("name: x\nsource: {kind: sim, sim: {width: -3}}\n", "source.sim.width: Input should be"),
+        ("name: x\nsource: {kind: recording}\n", "source.recording: give the .aedat4"),
+    ],
+)
+def test_a_bad_pipeline_file_is_one_sentence_and_runs_nothing(tmp_path, text, message):
+    path = tmp_path / "p.yaml"
+    if text is not None:
+        path.write_text(text)
+    res = CliRunner().invoke(app, ["run", str(path)])
+    assert res.exit_code == 1 and message in res.output, res.output
+    assert "Traceback" not in res.output
+    # a setting the record stage checks is found inside it: at most its .partial folder is left
+    stages = [d for d in (tmp_path / "runs").glob("*/*") if d.is_dir() and d.name[0] != "."]
+    assert stages == []
