@@ -2,6 +2,10 @@
 boundary replaced), and replay through the same loop."""
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from datetime import timedelta
 
 import dv_processing as dv
@@ -13,6 +17,8 @@ from capture.aedat4 import read_aedat4, to_event_store
 from capture.davis import CaptureSettings, _open_error, capture_davis, open_davis
 from capture.errors import EvhdrError
 from capture.live import StopFlag
+from capture.sim.config import SimConfig
+from capture.sim.record import record_simulation
 from evhdr.cli import app
 
 
@@ -225,3 +231,28 @@ def test_replay_window_round_trip(small_sim, tmp_path):
     )
     b = read_aedat4(full)
     assert np.array_equal(b.events, rec.events) and np.array_equal(b.frames, rec.frames)
+
+
+def test_a_capture_killed_outright_leaves_what_it_had_written_readable(tmp_path):
+    """SIGKILL gives the loop no chance to close the writer (unlike Ctrl-C or an unplug): what
+    the writer had flushed must still read back as a recording, a prefix of the source's."""
+    src = tmp_path / "src.aedat4"
+    record_simulation(SimConfig(width=48, height=36, duration_s=3.0, seed=1), src)
+    out = tmp_path / "killed.aedat4"
+    cmd = [sys.executable, "-m", "evhdr.cli", "capture", "--device", "replay"]
+    cmd += ["--input", str(src), "--output", str(out), "--realtime"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    # the writer flushes in blocks of about 64 kB: wait for the first block past the header
+    while proc.poll() is None and time.monotonic() < deadline:
+        if out.exists() and out.stat().st_size > 100_000:
+            break
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the replay ended before it could be killed"
+    source, back = read_aedat4(src), read_aedat4(out)
+    assert 0 < len(back.events) < len(source.events)
+    assert np.array_equal(back.events, source.events[: len(back.events)])
+    assert 0 < len(back.frame_t_us) < len(source.frame_t_us)
+    assert np.array_equal(back.frames, source.frames[: len(back.frames)])
