@@ -199,6 +199,37 @@ class TrainConfig(BaseModel):
         "whole: about the level of the over-exposed recordings w_dist was measured on (desk at "
         "173x130: 0.452; the suite's over-exposed recordings: 0.46-0.57)",
     )
+    event_follows_level: bool = Field(
+        True,
+        description="lower w_event for dark frames as dist_follows_level lowers w_dist: scale "
+        "it by min(1, level / event_full_level)^2, level = mean LDR of the training frames, "
+        "except on samples whose frame is clipped (SATURATED or more on the pixel's channel, "
+        "train.clipped_whole), which keep the whole weight. L_c's pull on the field's log "
+        "radiance grows with the square of the frames' level (the CRF's slope follows it) and "
+        "L_e's does not, so at a fixed weight the events, which read a change about theta / 3 "
+        "short (docs/benchmarks.md, session 32), outweigh a dark recording's frames: its log "
+        "contrast came out compressed and its CRF too steep, and two exposures of one scene "
+        "gave different reconstructions. Where a frame is clipped L_c has nothing to balance, "
+        "and without the exception a saturated lamp, its events weakened, came out 4.6x too "
+        "bright (LPIPS 0.209 -> 0.290). Measured, novel-view HDR PSNR / SSIM / LPIPS / CRF "
+        "RMS, 346x260, COLMAP poses, 2000 steps, off -> on: under-exposed profile 25.05 / "
+        "0.860 / 0.209 / 0.139 -> 27.85 / 0.882 / 0.192 / 0.082; quarter-exposure 28.83 -> "
+        "30.42 / 0.914 / 0.143 / 0.038, which brings it within 0.35 dB of the default (1.94 "
+        "before); the quick suite, desk + studio under-exposed, seeds 0-1: +0.48 dB mean, "
+        "ahead in 4 of 4, held-out gallery under-exposed (346x260) 23.23 -> 26.56 (CRF "
+        "0.088 -> 0.045), at the quick size +0.16 / -1.20 (seeds 0 / 1); "
+        "frames at event_full_level or brighter (the default recording, level 0.455, and the "
+        "suite's over-exposed ones) train exactly as before. Events only (w_frame 0) keep "
+        "the whole weight",
+    )
+    event_full_level: float = Field(
+        0.45,
+        gt=0,
+        le=1,
+        description="mean training-frame level (LDR, 0-1) at and above which w_event applies "
+        "whole with event_follows_level: the level it was set at on the over-exposed "
+        "recordings (as dist_full_level)",
+    )
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
     w_crf_shape: float = Field(

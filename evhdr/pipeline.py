@@ -213,7 +213,8 @@ class Pipeline:
         t = train(
             slice_dir / "dataset.h5", tmp, self.cfg.train, resume=resume, progress=self.progress
         )
-        return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), "w_dist": t.w_dist, **t.last}
+        used = {"w_dist": t.w_dist, "w_event": t.w_event}
+        return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), **used, **t.last}
 
     def export(self, tmp: Path, slice_dir: Path, train_dir: Path) -> dict:
         from evhdr.export import load_run, render_views

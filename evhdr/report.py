@@ -75,6 +75,8 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
         # small figures: three significant digits, not three decimals
         if "w_dist" in tr:
             rows.append(("distortion weight used", f"{tr['w_dist']:.3g}"))
+        if "w_event" in tr:
+            rows.append(("event weight used", f"{tr['w_event']:.3g}"))
         rows += [(f"final {k}", f"{tr[k]:.3g}") for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
         parts.append("<h2>Training</h2>" + _table(rows))
     poses = _manifest(run_dir, "poses").get("info", {})

@@ -66,11 +66,22 @@ def grid_resolution(cfg: TrainConfig, step: int) -> int:
     return int(round(cfg.grid_res_start * (cfg.grid_res / cfg.grid_res_start) ** (k / n)))
 
 
-def event_weight(cfg: TrainConfig, step: int) -> float:
+def event_weight(cfg: TrainConfig, step: int, w_event: float | None = None) -> float:
+    """L_e's weight at a step: ``w_event`` (the config's unless given) ramped in over
+    event_warmup."""
+    w = cfg.w_event if w_event is None else w_event
     a, b = cfg.event_warmup
     if step >= b:
-        return cfg.w_event
-    return 0.0 if step < a else cfg.w_event * (step - a) / max(b - a, 1)
+        return w
+    return 0.0 if step < a else w * (step - a) / max(b - a, 1)
+
+
+def level_factor(level: float, full_level: float) -> float:
+    """min(1, level / full_level)^2: how much of a weight a run whose training frames have mean
+    LDR ``level`` keeps, when that weight is balanced against L_c, whose pull on the field
+    grows with the square of the frames' level (the CRF's slope follows the level). It never
+    raises a weight."""
+    return min(1.0, level / full_level) ** 2
 
 
 def progress(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
@@ -189,6 +200,21 @@ def draw_weights(counts: torch.Tensor, event_share: float, event_fraction: float
     return 1.0 / ((1 - event_share) + event_share * (counts != 0).float() / event_fraction)
 
 
+SATURATED = 0.98  # an LDR value at or above which a frame's pixel counts as clipped
+
+
+def clipped_whole(target: torch.Tensor, channel: torch.Tensor, kept: float) -> torch.Tensor:
+    """Per-sample L_e weights [B] that give back the whole event weight where a frame is
+    clipped: 1 / kept for a sample whose recorded value on its pixel's channel is SATURATED or
+    more in either frame, 1 elsewhere. target [2B, 3] LDR (frame i's rows, then frame j's),
+    channel [B], kept in (0, 1] the share of w_event that event_follows_level left."""
+    n = channel.shape[0]
+    rows = torch.arange(n, device=target.device)
+    own = torch.stack([target[rows, channel], target[n + rows, channel]])  # [2, B]
+    clipped = (own >= SATURATED).any(0)
+    return torch.where(clipped, 1.0 / kept, 1.0).to(target.dtype)
+
+
 def frame_level(data: TrainData, frames: Iterable[int]) -> float:
     """Mean LDR value (0-1) of the given frame indices over the valid pixels."""
     idx = torch.tensor(sorted(frames))
@@ -236,10 +262,14 @@ class Trainer:
         self.events = event_pixels(self.data, self.pair_ids)
         self.event_fraction = len(self.events) / (len(self.pair_ids) * len(self.pixels))
         self.theta = cfg.theta or self.data.theta
-        self.w_dist = cfg.w_dist  # TrainConfig.dist_follows_level: lowered for dark frames
+        # TrainConfig.dist_follows_level / event_follows_level: lowered for dark frames
+        level = frame_level(self.data, train)
+        self.w_dist = cfg.w_dist
         if cfg.dist_follows_level:
-            level = frame_level(self.data, train)
-            self.w_dist *= min(1.0, level / cfg.dist_full_level) ** 2
+            self.w_dist *= level_factor(level, cfg.dist_full_level)
+        self.w_event = cfg.w_event
+        if cfg.event_follows_level and cfg.w_frame > 0:  # events only: no frames to balance
+            self.w_event *= level_factor(level, cfg.event_full_level)
         self.anchors = None  # TrainConfig.event_anchor: the training frames' poses
         if cfg.event_anchor:
             if self.data.event_age_us is None:
@@ -270,6 +300,7 @@ class Trainer:
             "dataset": self.dataset_path,
             "history": self.history,
             "w_dist": self.w_dist,
+            "w_event": self.w_event,
         }
         tmp = self.out / (CHECKPOINT + ".partial")
         torch.save(state, tmp)
@@ -288,9 +319,10 @@ class Trainer:
         self.model.grid.occupied = state["grid"].to(self.device)
         self.model.use_grid = state["use_grid"]
         self.history = state.get("history", [])
-        # the weight the run was trained with: a checkpoint from before dist_follows_level
-        # has none, and was trained with the fixed weight
+        # the weights the run was trained with: a checkpoint from before dist_follows_level
+        # (event_follows_level) has none, and was trained with the fixed weight
         self.w_dist = state.get("w_dist", self.cfg.w_dist)
+        self.w_event = state.get("w_event", self.cfg.w_event)
 
     # --- one step ------------------------------------------------------------------------
     def train_step(self) -> dict[str, float]:
@@ -329,6 +361,9 @@ class Trainer:
         w_e = None
         if cfg.event_share_unbiased:
             w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
+        if self.w_event < cfg.w_event:  # event_follows_level lowered it, but not where clipped
+            whole = clipped_whole(b.target, b.channel, self.w_event / cfg.w_event).to(dev)
+            w_e = whole if w_e is None else w_e * whole
         l_e = event_loss(
             lr_e[:n],
             lr_e[n:],
@@ -341,7 +376,8 @@ class Trainer:
         x = m.log_exposure(lr, b.exposure_s.to(dev), b.eexp.to(dev))
         l_c = frame_loss(m.crf.observed(x), b.target.to(dev), cfg.frame_clip_level)
         l_u = unit_exposure_loss(m.crf)
-        loss = event_weight(cfg, self.step) * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
+        weight_e = event_weight(cfg, self.step, self.w_event)
+        loss = weight_e * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
         if cfg.w_crf_shape > 0:  # over the log exposures this batch's frames reach
             lo, hi = float(x.detach().min()), float(x.detach().max())
             loss = loss + cfg.w_crf_shape * crf_log_convexity(m.crf, lo, hi + 1e-3)
@@ -406,8 +442,9 @@ class Trainer:
         finally:
             bar.close()
         self.save()
-        # w_dist: the distortion weight this run trained with (the rule's choice, not the config's)
-        summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2), "w_dist": self.w_dist}
+        # w_dist, w_event: the weights this run trained with (the rules' choice, not the config's)
+        summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2)}
+        summary.update(w_dist=self.w_dist, w_event=self.w_event)
         summary.update(last)
         (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
         return summary

@@ -267,21 +267,32 @@ def test_draw_weights_give_event_loss_a_uniform_draws_mean(tiny_dataset):
     assert torch.all(draw_weights(c, 0.5, 0.0) == 1)  # no events: drawn uniformly, weight 1
 
 
-def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_path):
+# the two weights that follow the training frames' level: (config prefix, Trainer attribute)
+LEVEL_WEIGHTS = [("dist", "w_dist"), ("event", "w_event")]
+
+
+def _level_config(kind: str, weight: float, full: float, **kw):
+    return tiny_config(
+        **{f"{kind}_follows_level": True, f"w_{kind}": weight, f"{kind}_full_level": full}, **kw
+    )
+
+
+@pytest.mark.parametrize("kind,attr", LEVEL_WEIGHTS)
+def test_a_weight_follows_the_training_frames_level(tiny_dataset, tmp_path, kind, attr):
     from evhdr.train import Trainer, frame_level
 
-    def weight(**kw):
-        cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, holdout_every=2, **kw)
+    def trained(full, **kw):
+        cfg = _level_config(kind, 1e-3, full, holdout_every=2, **kw)
         return Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
 
-    t = weight(dist_full_level=0.9)
+    t = trained(0.9)
     d, train = t.data, tiny_config(holdout_every=2).train_frames(t.data.n_frames)
     level = float(d.frames[list(train)][:, d.valid].mean())
     assert 0.05 < level < 0.9
-    assert t.w_dist == pytest.approx(1e-3 * (level / 0.9) ** 2)
+    assert getattr(t, attr) == pytest.approx(1e-3 * (level / 0.9) ** 2)
     # frames at or above the full level keep the whole weight: the rule never raises it
-    assert weight(dist_full_level=level * 0.8).w_dist == pytest.approx(1e-3)
-    assert weight(dist_full_level=level).w_dist == pytest.approx(1e-3)
+    assert getattr(trained(level * 0.8), attr) == pytest.approx(1e-3)
+    assert getattr(trained(level), attr) == pytest.approx(1e-3)
     # only the training frames' valid pixels count: a white border or a white test frame
     # must not raise the weight
     d.valid[:4] = False
@@ -293,38 +304,71 @@ def test_distortion_weight_follows_the_training_frames_level(tiny_dataset, tmp_p
     assert frame_level(d, train) == pytest.approx(level)
     d.frames[list(train)] *= 0.5  # half as bright: a quarter of the weight
     assert frame_level(d, train) == pytest.approx(level / 2, rel=1e-5)
-    fixed = Trainer(
-        tiny_dataset["path"], tmp_path / "fixed", tiny_config(w_dist=1e-3, dist_follows_level=False)
-    )
-    assert fixed.w_dist == 1e-3
+    cfg = tiny_config(**{f"w_{kind}": 1e-3, f"{kind}_follows_level": False})
+    assert getattr(Trainer(tiny_dataset["path"], tmp_path / "fixed", cfg), attr) == 1e-3
 
 
-def test_resumed_run_keeps_the_distortion_weight_it_was_trained_with(tiny_dataset, tmp_path):
+def test_the_event_weight_stays_whole_without_frames_to_balance(tiny_dataset, tmp_path):
     from evhdr.train import Trainer
 
-    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, dist_full_level=0.9)
+    cfg = _level_config("event", 1.0, 0.9, w_frame=0.0)  # events only (the suite's baseline)
+    assert Trainer(tiny_dataset["path"], tmp_path / "run", cfg).w_event == 1.0
+
+
+@pytest.mark.parametrize("kind,attr", LEVEL_WEIGHTS)
+def test_resumed_run_keeps_the_weight_it_was_trained_with(tiny_dataset, tmp_path, kind, attr):
+    from evhdr.train import Trainer
+
+    cfg = _level_config(kind, 1e-3, 0.9)
     t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
-    assert t.w_dist != pytest.approx(1e-3)  # the rule moved it, so the cases below differ
-    t.w_dist = 7e-4  # as trained by a run whose frames had another level
+    assert getattr(t, attr) != pytest.approx(1e-3)  # the rule moved it, so the cases differ
+    setattr(t, attr, 7e-4)  # as trained by a run whose frames had another level
     ck = t.save()
     again = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
     again.load(ck)
-    assert again.w_dist == pytest.approx(7e-4)
+    assert getattr(again, attr) == pytest.approx(7e-4)
     # a checkpoint from before the rule carries no weight: it was trained with the fixed one
     state = torch.load(ck, weights_only=False)
-    del state["w_dist"]
+    del state[attr]
     torch.save(state, ck)
     old = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
     old.load(ck)
-    assert old.w_dist == pytest.approx(1e-3)
+    assert getattr(old, attr) == pytest.approx(1e-3)
 
 
-def test_the_summary_records_the_distortion_weight_the_run_used(tiny_dataset, tmp_path):
-    cfg = tiny_config(dist_follows_level=True, w_dist=1e-3, dist_full_level=0.9, iters=2)
-    t = train(tiny_dataset["path"], tmp_path / "run", cfg, progress=False)
+@pytest.mark.parametrize("kind,attr", LEVEL_WEIGHTS)
+def test_the_summary_records_the_weight_the_run_used(tiny_dataset, tmp_path, kind, attr):
+    t = train(tiny_dataset["path"], tmp_path / "run", _level_config(kind, 1e-3, 0.9, iters=2))
     summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
-    assert t.w_dist < 0.9e-3  # the rule lowered it: the config's figure would be wrong here
-    assert summary["w_dist"] == pytest.approx(t.w_dist)
+    assert getattr(t, attr) < 0.9e-3  # the rule lowered it: the config's figure would be wrong
+    assert summary[attr] == pytest.approx(getattr(t, attr))
+
+
+def test_a_clipped_frame_gives_its_events_the_whole_weight_back():
+    """Where a frame is clipped on the pixel's own channel L_c has no pull to balance, so
+    event_follows_level's lower weight is undone there, and only there."""
+    from evhdr.train import SATURATED, clipped_whole
+
+    # samples: 0 clipped in frame i on its channel (G), 1 clipped in frame j (B), 2 clipped on
+    # another channel only (R, its channel G), 3 just below the level
+    ti = torch.tensor([[0.2, 1.0, 0.2], [0.1, 0.1, 0.1], [1.0, 0.5, 0.3], [0.5] * 3])
+    tj = torch.tensor([[0.2, 0.4, 0.2], [0.3, 0.3, 0.99], [1.0, 0.6, 0.3], [SATURATED - 1e-3] * 3])
+    w = clipped_whole(torch.cat([ti, tj]), torch.tensor([1, 2, 1, 0]), kept=0.25)
+    assert w.tolist() == [4.0, 4.0, 1.0, 1.0]
+
+
+def test_the_event_weight_scales_l_e_in_the_loss(tiny_dataset, tmp_path):
+    """The weight the rule chose is the one the step uses: with L_e fully in, the loss is
+    w_event x L_e + L_c + 0.5 L_u."""
+    from evhdr.train import Trainer
+
+    cfg = _level_config("event", 1.0, 0.9, event_warmup=(0, 1), w_dist=0.0, w_l1=0.0, iters=3)
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", cfg)
+    t.step = 2
+    out = t.train_step()
+    want = t.w_event * out["L_e"] + out["L_c"] + 0.5 * out["L_u"]
+    assert t.w_event < 0.9
+    assert out["loss"] == pytest.approx(want, rel=1e-4)
 
 
 def _own_log(scene, o: torch.Tensor, d: torch.Tensor, channel: torch.Tensor) -> np.ndarray:
