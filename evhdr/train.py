@@ -66,14 +66,13 @@ def grid_resolution(cfg: TrainConfig, step: int) -> int:
     return int(round(cfg.grid_res_start * (cfg.grid_res / cfg.grid_res_start) ** (k / n)))
 
 
-def event_weight(cfg: TrainConfig, step: int, w_event: float | None = None) -> float:
-    """L_e's weight at a step: ``w_event`` (the config's unless given) ramped in over
+def event_weight(cfg: TrainConfig, step: int, w_event: float) -> float:
+    """L_e's weight at a step: ``w_event`` (the run's, see Trainer.w_event) ramped in over
     event_warmup."""
-    w = cfg.w_event if w_event is None else w_event
     a, b = cfg.event_warmup
     if step >= b:
-        return w
-    return 0.0 if step < a else w * (step - a) / max(b - a, 1)
+        return w_event
+    return 0.0 if step < a else w_event * (step - a) / max(b - a, 1)
 
 
 def level_factor(level: float, full_level: float) -> float:
