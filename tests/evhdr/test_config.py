@@ -30,10 +30,14 @@ def test_overrides_are_checked_too():
     assert load_train_config(None, event_share=0.25).event_share == 0.25
 
 
-def test_a_zero_full_level_is_refused_before_it_divides():
-    # the distortion weight's rule divides by it (Trainer: level / dist_full_level)
-    with pytest.raises(EvhdrError, match=r"^training setting dist_full_level: .*greater than 0"):
-        load_train_config(None, dist_full_level=0.0)
+@pytest.mark.parametrize("key", ["dist_full_level", "event_full_level"])
+@pytest.mark.parametrize("value", [0.0, 1.5])
+def test_a_full_level_outside_0_1_is_refused(key, value):
+    # both level rules divide by it (train.level_factor: level / full_level), and an LDR level
+    # above 1 could never be reached
+    with pytest.raises(EvhdrError, match=rf"^training setting {key}: "):
+        load_train_config(None, **{key: value})
+    assert getattr(load_train_config(None, **{key: 0.3}), key) == 0.3
 
 
 def test_unbiased_draws_need_some_uniform_draws():
