@@ -31,6 +31,10 @@ from evhdr.metrics import (
     level_cells,
 )
 
+# the CRF error is measured where a response table reads between 1 - CRF_TOP and CRF_TOP: beyond
+# them the table clips, and a frame's value there says only which side of the clip it lies
+CRF_TOP = 0.98
+
 
 def evaluate(
     run: Run,
@@ -117,7 +121,7 @@ def evaluate(
             mean[k] = float(np.mean([v[k] for v in per_view if k in v]))
         if keys:  # over every view and exposure
             mean[kind] = float(np.mean([v[k] for v in per_view for k in keys if k in v]))
-    covered = covered_range(gts, dts)
+    covered = covered_range(gts, dts, None if table is None else saturation_point(table))
     if table is not None:
         err = crf_error(run, table, global_scale, covered)
         if err is not None:
@@ -176,23 +180,39 @@ def _gt_ldr(
     return np.stack([np.interp(x[..., c], table[:, 0], table[:, 1 + c]) for c in range(3)], -1)
 
 
-def covered_range(gts: list[np.ndarray], exposures_s: list[float]) -> np.ndarray:
+def covered_range(
+    gts: list[np.ndarray], exposures_s: list[float], saturation: np.ndarray | None = None
+) -> np.ndarray:
     """The log exposures ln(R dt) the data covers, per channel [3, 2] (low, high): the 1st and
     99th percentiles over the ground truth's pixels of the evaluated views, each at its own
-    frame's exposure (a stray pixel does not widen it; black pixels hold no exposure)."""
+    frame's exposure (a stray pixel does not widen it; black pixels hold no exposure). With
+    ``saturation`` [3] (ln exposure at which each channel's response clips, see
+    ``saturation_point``), pixels at or above it are left out too: a clipped pixel says only
+    that its exposure lies beyond the clip, so it covers no point of the curve below it (an
+    under-exposed recording whose lit parts clip would otherwise stretch the range over the
+    upper half of the response, which none of its pixels reach)."""
     x = np.concatenate(
         [
             np.log(np.maximum(g, 1e-30) * dt).reshape(-1, 3)
             for g, dt in zip(gts, exposures_s, strict=True)
         ]
     )
-    lit = np.concatenate([g.reshape(-1, 3) > 0 for g in gts])
+    used = np.concatenate([g.reshape(-1, 3) > 0 for g in gts])
+    if saturation is not None:
+        used &= x < np.asarray(saturation)[None, :]
     return np.array(
         [
-            np.percentile(x[lit[:, c], c], [1, 99]) if lit[:, c].any() else (np.nan, np.nan)
+            np.percentile(x[used[:, c], c], [1, 99]) if used[:, c].any() else (np.nan, np.nan)
             for c in range(3)
         ]
     )
+
+
+def saturation_point(table: np.ndarray, level: float = CRF_TOP) -> np.ndarray:
+    """[3] the lowest ln exposure of a ``ln_exposure,r,g,b`` table at which each channel reads
+    ``level`` or more (inf for a channel that never does)."""
+    top = table[:, 1:] >= level
+    return np.where(top.any(0), table[top.argmax(0), 0], np.inf)
 
 
 def crf_error(
@@ -205,7 +225,7 @@ def crf_error(
     ambiguity is removed with the same global scale s as the HDR figures: the run's G sees
     ln(R_run dt) = ln(R_gt dt) - ln s. None when no table row is left."""
     pred = run.crf_curve(table[:, 0] - np.log(scale))
-    keep = (table[:, 1:] > 0.02) & (table[:, 1:] < 0.98)
+    keep = (table[:, 1:] > 1 - CRF_TOP) & (table[:, 1:] < CRF_TOP)
     if covered is not None:
         x = table[:, :1]
         keep &= (x >= covered[None, :, 0]) & (x <= covered[None, :, 1])
@@ -268,7 +288,8 @@ def to_markdown(res: dict) -> str:
         lo, hi = np.nanmin(res["crf_range_ln_exposure"]), np.nanmax(res["crf_range_ln_exposure"])
         lines.append(
             f"CRF RMS error against the table: {m['crf_rms']:.4f} (LDR units), over the log "
-            f"exposures the views cover (ln(R dt) {lo:.2f} to {hi:.2f}, 1st-99th percentile)."
+            f"exposures the views cover (ln(R dt) {lo:.2f} to {hi:.2f}, 1st-99th percentile of the "
+            "pixels below the table's clip)."
         )
     lines.append(
         "hdr_psnr: after one global scale fitted to the ground truth; hdr_psnr_raw: without."

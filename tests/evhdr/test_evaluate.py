@@ -12,7 +12,14 @@ from scipy.spatial.transform import Rotation
 from calibrate.poses import load_poses
 from capture.exr import read_exr
 from evhdr.config import TrainConfig
-from evhdr.evaluate import covered_range, crf_error, evaluate, to_json, to_markdown
+from evhdr.evaluate import (
+    covered_range,
+    crf_error,
+    evaluate,
+    saturation_point,
+    to_json,
+    to_markdown,
+)
 
 S, T = 2.5, np.array([1.0, -2.0, 0.5])
 ROT = Rotation.from_rotvec([0.3, -0.5, 0.9]).as_matrix()
@@ -81,6 +88,9 @@ def test_eval_recovers_a_known_similarity_and_perfect_figures(tiny_dataset):
     assert m["ldr_psnr"] == math.inf and m["ldr_ssim"] == 1.0
     assert len([k for k in m if k.startswith("ldr_psnr_")]) == 3  # dt/4, dt, 4 dt
     assert m["crf_rms"] < 1e-9
+    # the range the CRF is scored on ends below the table's clip, which some pixels lie beyond
+    sat = saturation_point(run.table)
+    assert (np.array(res["crf_range_ln_exposure"])[:, 1] < sat).all()
     assert all(r["error"] == 0.0 for r in res["by_level"])
     assert all(r["log_ratio"] == 0.0 for r in res["by_level"] if r["pixels"] > 0)
     assert res["above_max"]["share"] == 0.0 and "above their view's" not in to_markdown(res)
@@ -155,6 +165,36 @@ def test_crf_error_counts_only_the_exposures_the_views_cover():
 
     assert crf_error(Run(), table, 1.0, covered) < 1e-9
     assert crf_error(Run(), table, 1.0) > 0.1  # over the whole unclipped table it is wrong
+
+
+def test_clipped_pixels_do_not_stretch_the_crf_range_over_what_no_pixel_reaches():
+    """An under-exposed recording: most pixels in the response's toe, a lamp far beyond its
+    clip, nothing between. The clipped pixels say only that they lie beyond the clip, so the
+    range the CRF is scored on ends at the toe's pixels, and a curve right there and wrong in
+    the unreached upper half scores 0; counting the lamp, the range spans that half."""
+    x = np.linspace(-14, 0, 281)
+    g = np.minimum(np.exp(0.45 * (x + 4)), 1.0)  # gamma 2.2, clipping at ln exposure -4
+    table = np.column_stack([x, g, g, 0.9 * np.exp(x / 40)])  # blue never reaches the clip
+    sat = saturation_point(table)
+    assert np.allclose(sat[:2], -4 - np.log(0.98) / 0.45, atol=0.05) and sat[2] == np.inf
+    dark = np.full((10, 10, 3), np.exp(-9.0) / 0.01)
+    dark[:2] = np.exp(-1.0) / 0.01  # the lamp: 20% of the pixels, far beyond the clip
+    both = covered_range([dark], [0.01])
+    assert np.allclose(both[:, 1], -1.0, atol=1e-6)  # the lamp stretches the range
+    below = covered_range([dark], [0.01], sat)
+    assert np.allclose(below[:2], [[-9.0, -9.0]] * 2, atol=1e-6)
+    assert np.allclose(below[2], [-9.0, -1.0], atol=1e-6)  # no clip: every pixel counts
+
+    class Run:
+        def crf_curve(self, ln_e):
+            right = np.minimum(np.exp(0.45 * (ln_e + 4)), 1.0)
+            wrong = np.minimum(np.exp(0.7 * (ln_e + 5)), 1.0)  # saturates early
+            out = np.where(ln_e <= -8.5, right, wrong)[:, None].repeat(3, 1)
+            out[:, 2] = 0.9 * np.exp(ln_e / 40)
+            return out
+
+    assert crf_error(Run(), table, 1.0, below) < 1e-9
+    assert crf_error(Run(), table, 1.0, both) > 0.05
 
 
 def test_eval_against_a_folder_that_is_not_ground_truth_says_so(tmp_path):
