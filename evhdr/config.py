@@ -233,21 +233,23 @@ class TrainConfig(BaseModel):
     w_tv: float = Field(0.0, ge=0, description="tensorf density total variation weight")
     w_l1: float = Field(1e-4, ge=0, description="tensorf L1 on density features (kills fog)")
     w_crf_shape: float = Field(
-        0.0,
+        1.0,
         ge=0,
         description="weight of a prior on the CRF's shape: ln G concave in log exposure over "
         "the log exposures each batch's frames reach (crf.log_convexity; true of gamma curves, "
-        "a linear sensor, film-like S-curves and sigmoids, not of a multi-slope knee sensor). "
-        "One exposure cannot tell a field whose bright log range is squeezed from a true one "
-        "(G o h^-1 fits the frames as well, for any increasing h); only the events can, and "
-        "they read small changes short. With the simulator's CRF fixed in G (its shape only, "
-        "shifted so G(0) = 0.5), desk under-exposed, 346x260, 12 minutes, novel-view HDR PSNR "
-        "rose 25.03 -> 29.00 dB. Weight 0 -> 1, novel-view HDR PSNR, seed 0: desk 346x260 "
-        "under-exposed 24.82 -> 25.47 (3108 steps; CRF error 0.189 -> 0.126), over-exposed "
-        "29.45 -> 30.05 (1500 steps); but the held-out gallery, 173x130, 800 steps, "
-        "under-exposed 28.02 -> 26.06 (CRF error 0.044 -> 0.080: its default CRF already "
-        "bent the other way, and the one-sided prior bent it further), over-exposed 24.11 -> "
-        "23.23, so it is no default (docs/benchmarks.md, session 24)",
+        "a linear sensor, film-like S-curves and sigmoids, not of a multi-slope knee sensor: "
+        "set 0 for one). One exposure cannot tell a field whose bright log range is squeezed "
+        "from a true one (G o h^-1 fits the frames as well, for any increasing h); only the "
+        "events can, and they read small changes short. An under-exposed recording, whose "
+        "frames barely reach the response's upper half, then learned a G that rose there far "
+        "too steeply, which its LDR views at longer exposures showed. Measured with "
+        "event_follows_level, 346x260, COLMAP poses, 2000 steps, novel views, 0 -> 1, HDR "
+        "PSNR / LDR PSNR / CRF RMS: desk under-exposed 27.81 / 26.68 / 0.035 -> 28.10 / 27.90 "
+        "/ 0.018 (LDR at 4 dt 24.02 -> 27.06); held-out gallery under-exposed 26.60 / 28.79 / "
+        "0.045 -> 26.92 / 29.77 / 0.015, SSIM and LPIPS level or better; blur 29.95 -> 29.84, "
+        "LDR and CRF level; the default recording 30.53 -> 30.72, LDR 27.96 -> 28.08, SSIM level "
+        "(docs/benchmarks.md, session 34). Without event_follows_level (session 24) it lost "
+        "on gallery at 173x130, 800 steps (28.02 -> 26.06), so it was no default then",
     )
     crf_monotone: bool = Field(True, description="monotone CRF parameterisation")
     crf_hidden: int = Field(32, ge=2, description="hidden units per CRF channel")
