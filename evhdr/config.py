@@ -129,6 +129,20 @@ class TrainConfig(BaseModel):
         "pairs without events at the exposure starts instead kept that loss: 0.872, 0.194); "
         "over-exposed, 12 minutes, 31.16 -> 26.97 (2687 -> 1449 steps). So it is no default",
     )
+    event_polarity_offset: float = Field(
+        0.0,
+        ge=0,
+        le=0.5,
+        description="kappa: L_e compares the rendered log change of a pair (i, j) with theta x "
+        "(count + kappa x (p_j - p_i)) instead of theta x count, p the polarity of the pixel's "
+        "last event before each frame (the dataset's inter/last_polarity; 0 where none). "
+        "Between a pixel's events its level wanders up to a threshold either side of its "
+        "reference, and after a rise more likely above it: the plain count read the larger "
+        "changes of a recording short (measured on the desk under-exposed recording against "
+        "its ground truth: |d| - theta |count| +0.08 to +0.13 for |d| 0.3-1.2, at pairs 16 "
+        "frames apart +0.08 / +0.08 / +0.09 per channel, and +0.02 / +0.01 / +0.01 with "
+        "kappa 0.25; 0.5 over-corrected). 0 = the paper's plain count",
+    )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
         description="L_e's weight ramps from 0 at the first step to w_event at the second: the "
@@ -241,7 +255,7 @@ class TrainConfig(BaseModel):
         "a linear sensor, film-like S-curves and sigmoids, not of a multi-slope knee sensor: "
         "set 0 for one). One exposure cannot tell a field whose bright log range is squeezed "
         "from a true one (G o h^-1 fits the frames as well, for any increasing h); only the "
-        "events can, and they read small changes short. An under-exposed recording, whose "
+        "events can, and they read the larger changes short. An under-exposed recording, whose "
         "frames barely reach the response's upper half, then learned a G that rose there far "
         "too steeply, which its LDR views at longer exposures showed. Measured with "
         "event_follows_level, 346x260, COLMAP poses, 2000 steps, novel views, 0 -> 1, HDR "
@@ -277,6 +291,17 @@ class TrainConfig(BaseModel):
             raise ValueError(
                 "needs event_share below 1 (a draw of event pixels only has no zero-count "
                 "samples to weigh)"
+            )
+        return v
+
+    @field_validator("event_polarity_offset")
+    @classmethod
+    def _polarity(cls, v: float, info: ValidationInfo) -> float:
+        if v > 0 and (info.data.get("event_anchor") or info.data.get("event_expected")):
+            raise ValueError(
+                "corrects the plain count; event_anchor (which reads the count where it is "
+                "exact) and event_expected (which models the slack as unknown) take its place, "
+                "so use one of the three"
             )
         return v
 

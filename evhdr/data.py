@@ -29,6 +29,7 @@ class TrainData:
     theta: float
     depth_range: tuple[float, float]
     event_age_us: torch.Tensor | None = None  # [N, H, W] int32, -1 none; older files lack it
+    last_polarity: torch.Tensor | None = None  # [N, H, W] int8, 0 none; older files lack it
 
     @property
     def n_frames(self) -> int:
@@ -65,10 +66,13 @@ def load_dataset(path: str | Path) -> TrainData:
             eexp=torch.from_numpy(f["intra/eexp"][:]),
             theta=float(f.attrs["theta"]),
             depth_range=tuple(float(v) for v in f["scene/depth_range"][:]),
-            event_age_us=(
-                torch.from_numpy(f["inter/event_age_us"][:]) if "inter/event_age_us" in f else None
-            ),
+            event_age_us=_optional(f, "inter/event_age_us"),
+            last_polarity=_optional(f, "inter/last_polarity"),
         )
+
+
+def _optional(f: h5py.File, name: str) -> torch.Tensor | None:
+    return torch.from_numpy(f[name][:]) if name in f else None
 
 
 def frustum_aabb(

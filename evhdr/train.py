@@ -108,6 +108,9 @@ class Batch:
     eexp: torch.Tensor  # [2B]
     channel: torch.Tensor  # [B]
     counts: torch.Tensor  # [B]
+    # p_j - p_i: the change of the pixel's last event polarity between the pair's frames [B]
+    # (TrainConfig.event_polarity_offset); None where the dataset lacks inter/last_polarity
+    polarity_step: torch.Tensor | None = None
     # event_anchor: the M rays L_e needs beyond the frames' [M, 3], and for each of its 2B
     # ends the index of its ray in (the frames' 2B rays, then these M) [2B]
     o_e: torch.Tensor | None = None
@@ -160,6 +163,9 @@ def sample_batch(
         data.channel[v, u],
         data.counts[k, v, u].float(),
     )
+    if data.last_polarity is not None:
+        lp = data.last_polarity
+        b.polarity_step = (lp[fj, v, u] - lp[fi, v, u]).float()
     if anchors is not None:
         t = anchor_times(data, f, vv, uu, int(anchors.timestamps_us[0]))
         moved = t != torch.from_numpy(data.timestamps_us)[f]
@@ -186,6 +192,14 @@ def anchor_times(
     age = data.event_age_us[f, v, u].long()
     t = start - age
     return torch.where((age >= 0) & (t >= first_us), t, start)
+
+
+def event_counts(b: Batch, polarity_offset: float) -> torch.Tensor:
+    """[B] the counts L_e reads: count + kappa x (p_j - p_i) (TrainConfig.event_polarity_offset),
+    the plain count where kappa is 0."""
+    if polarity_offset == 0:
+        return b.counts
+    return b.counts + polarity_offset * b.polarity_step
 
 
 def draw_weights(counts: torch.Tensor, event_share: float, event_fraction: float) -> torch.Tensor:
@@ -269,6 +283,11 @@ class Trainer:
         self.w_event = cfg.w_event
         if cfg.event_follows_level and cfg.w_frame > 0:  # events only: no frames to balance
             self.w_event *= level_factor(level, cfg.event_full_level)
+        if cfg.event_polarity_offset > 0 and self.data.last_polarity is None:
+            raise EvhdrError(
+                f"{dataset}: has no inter/last_polarity (sliced by an older evhdr); slice it "
+                "again with `evhdr slice`, or train with event_polarity_offset 0."
+            )
         self.anchors = None  # TrainConfig.event_anchor: the training frames' poses
         if cfg.event_anchor:
             if self.data.event_age_us is None:
@@ -367,7 +386,7 @@ class Trainer:
             lr_e[:n],
             lr_e[n:],
             b.channel.to(dev),
-            b.counts.to(dev),
+            event_counts(b, cfg.event_polarity_offset).to(dev),
             self.theta,
             cfg.event_expected,
             w_e,

@@ -19,7 +19,7 @@ from capture.errors import EvhdrError
 from capture.recording import Recording, channel_map
 from reconstruct.config import SliceConfig
 from reconstruct.filters import background_activity_filter, hot_pixel_mask, refractory_filter
-from reconstruct.slicing import consecutive_counts, event_ages, exposure_blur, pair_counts
+from reconstruct.slicing import consecutive_counts, exposure_blur, last_events, pair_counts
 
 FORMAT_VERSION = 1
 
@@ -106,7 +106,7 @@ def build_dataset(
     starts = rec.frame_t_us[idx]
     exps = rec.frame_exposure_us[idx]
     cons = consecutive_counts(events, starts, w, h)
-    ages = event_ages(events, starts, w, h)
+    ages, polarity = last_events(events, starts, w, h)
     pairs, counts, intervals = [], [], []
     for step in cfg.pair_steps:
         if step >= len(idx):
@@ -137,8 +137,8 @@ def build_dataset(
     mask = ~hot_pixel_mask(events, w, h, cfg.hot_pixel_sigmas)
     frames = rec.frames_rgb()[idx]
     if cam.distorted and cfg.undistort:
-        frames, counts, eexp, chan, mask, ages = _undistort(
-            cam, frames, counts, eexp, chan, mask, ages
+        frames, counts, eexp, chan, mask, ages, polarity = _undistort(
+            cam, frames, counts, eexp, chan, mask, ages, polarity
         )
         cam = cam.undistorted()
     for wmsg in warnings:
@@ -157,6 +157,7 @@ def build_dataset(
         eexp=eexp,
         n_intra=n_intra,
         event_age_us=ages,
+        last_polarity=polarity,
     )
     _write(out, slices, cam, depth_range, _attrs(rec, recording, cfg, warnings, len(events)))
     return SliceResult(out, len(idx), len(pairs), warnings)
@@ -170,7 +171,7 @@ def _filter(events: np.ndarray, w: int, h: int, cfg: SliceConfig) -> np.ndarray:
     return events
 
 
-def _undistort(cam: Camera, frames, counts, eexp, chan, mask, ages):
+def _undistort(cam: Camera, frames, counts, eexp, chan, mask, ages, polarity):
     """Resample to the pinhole camera with the same K: frames bilinear; event maps, channel
     map and mask nearest, so every pixel keeps one sensor pixel's events and its channel."""
     import cv2
@@ -193,10 +194,12 @@ def _undistort(cam: Camera, frames, counts, eexp, chan, mask, ages):
     # float64 holds every int32 age exactly (float32 would round ages beyond 16 s)
     ages = np.stack([remap(a.astype(np.float64), cv2.INTER_NEAREST, -1) for a in ages])
     ages = ages.astype(np.int32)
+    polarity = np.stack([remap(p, cv2.INTER_NEAREST) for p in polarity.astype(np.float32)])
+    polarity = polarity.astype(np.int8)
     chan = remap(chan.astype(np.uint8), cv2.INTER_NEAREST).astype(np.int8)
     inside = remap(np.ones(mask.shape, np.uint8), cv2.INTER_NEAREST) > 0
     mask = remap(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool) & inside
-    return frames, counts, eexp, chan, mask, ages
+    return frames, counts, eexp, chan, mask, ages, polarity
 
 
 def file_sha256(path: Path) -> str:
@@ -225,6 +228,7 @@ class Slices:
     eexp: np.ndarray  # [N, H, W] E_exp of each exposure
     n_intra: np.ndarray  # [N] intra-exposure events
     event_age_us: np.ndarray  # [N, H, W] time since the pixel's last event, -1 none
+    last_polarity: np.ndarray  # [N, H, W] int8 that event's polarity, 0 none
 
 
 def _attrs(rec: Recording, rec_path: Path, cfg: SliceConfig, warnings, n_events: int) -> dict:
@@ -295,6 +299,7 @@ def _write(out: Path, s: Slices, cam: Camera, depth_range, attrs: dict) -> None:
         f.create_dataset("intra/eexp", data=s.eexp, chunks=chunk, **gz)
         f.create_dataset("intra/n_events", data=s.n_intra)
         f.create_dataset("inter/event_age_us", data=s.event_age_us, chunks=chunk, **gz)
+        f.create_dataset("inter/last_polarity", data=s.last_polarity, chunks=chunk, **gz)
     os.replace(tmp, out)
 
 

@@ -59,28 +59,38 @@ def consecutive_counts(
     return out
 
 
-def event_ages(
+def last_events(
     events: np.ndarray, boundaries_us: np.ndarray, width: int, height: int
-) -> np.ndarray:
-    """[K, H, W] int32: for each boundary k (K sorted timestamps), how long before it, in
-    microseconds, the pixel's last event fired, counting the events in [boundaries[0],
-    boundaries[k]); -1 where the pixel fired none there (always at k = 0). At such an event the
-    pixel's log radiance sat exactly on its new reference level, so the count between
-    boundaries i and j is exactly the log change between the pixel's last events before each
-    (in thresholds), where the change between the boundaries themselves is that count give or
-    take up to a threshold at each end."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each pixel's last event before each boundary k (K sorted timestamps), counting the
+    events in [boundaries[0], boundaries[k]) (the window the pairs' counts cover):
+
+    - ages [K, H, W] int32: how long before the boundary, in microseconds, it fired; -1 where
+      the pixel fired none there (always at k = 0). At such an event the pixel's log radiance
+      sat exactly on its new reference level, so the count between boundaries i and j is
+      exactly the log change between the pixel's last events before each (in thresholds),
+      where the change between the boundaries themselves is that count give or take up to a
+      threshold at each end;
+    - polarity [K, H, W] int8: that event's polarity, +1 or -1; 0 where none. It tells on
+      which side of its reference the level more likely sits at the boundary (above after a
+      rise), so which way that threshold's worth of slack leans (see
+      ``TrainConfig.event_polarity_offset``)."""
     b = np.asarray(boundaries_us, np.int64)
     idx = search_time(events, b)
-    last = np.full(width * height, -1, np.int64)
-    out = np.empty((len(b), height, width), np.int32)
+    last_t = np.full(width * height, -1, np.int64)
+    last_p = np.zeros(width * height, np.int8)
+    ages = np.empty((len(b), height, width), np.int32)
+    polarity = np.empty((len(b), height, width), np.int8)
     for k in range(len(b)):
         if k:
-            ev = events[idx[k - 1] : idx[k]]
-            pix = ev["y"].astype(np.int64) * width + ev["x"]
-            np.maximum.at(last, pix, ev["t"].astype(np.int64))
-        age = np.where(last >= 0, b[k] - last, -1)
-        out[k] = np.minimum(age, np.iinfo(np.int32).max).reshape(height, width)
-    return out
+            ev = events[idx[k - 1] : idx[k]][::-1]  # newest first: np.unique keeps the first
+            pix, newest = np.unique(ev["y"].astype(np.int64) * width + ev["x"], return_index=True)
+            last_t[pix] = ev["t"][newest]
+            last_p[pix] = np.where(ev["p"][newest] > 0, 1, -1)
+        age = np.where(last_t >= 0, b[k] - last_t, -1)
+        ages[k] = np.minimum(age, np.iinfo(np.int32).max).reshape(height, width)
+        polarity[k] = last_p.reshape(height, width)
+    return ages, polarity
 
 
 def pair_counts(consecutive: np.ndarray, step: int) -> np.ndarray:

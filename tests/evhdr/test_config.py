@@ -49,6 +49,15 @@ def test_unbiased_draws_need_some_uniform_draws():
     assert load_train_config(None, event_share=0.5, event_share_unbiased=True).event_share_unbiased
 
 
+def test_the_polarity_offset_refuses_the_other_readings_of_the_count():
+    for other in ("event_anchor", "event_expected"):
+        with pytest.raises(EvhdrError, match=r"^training setting event_polarity_offset: .*one of"):
+            load_train_config(None, event_polarity_offset=0.25, **{other: True})
+        assert load_train_config(None, event_polarity_offset=0.0, **{other: True})
+    with pytest.raises(EvhdrError, match="event_polarity_offset"):
+        load_train_config(None, event_polarity_offset=0.6)
+
+
 def test_a_negative_crf_shape_weight_is_named():
     with pytest.raises(EvhdrError, match=r"^training setting w_crf_shape: .*greater than or equal"):
         load_train_config(None, w_crf_shape=-1.0)

@@ -415,6 +415,49 @@ def test_anchored_event_rays_see_the_change_the_counts_report(tiny_dataset, tmp_
     assert len(b.o_e) == int((b.e_index >= 2 * n).sum())
 
 
+def test_the_polarity_offset_reads_the_change_the_scene_made(tiny_dataset, tmp_path):
+    """theta x count falls short of the simulated scene's log change at the exposure starts
+    (after a rise a pixel's level sits above its reference more often than below); the
+    polarity offset takes back part of that. The slope of L_e's target on the true change,
+    over the training draw: measured 0.924 plain, 0.974 with kappa 0.25, 1.024 with 0.5
+    (the offset with its sign flipped: 0.874)."""
+    from evhdr.train import Trainer, event_counts, sample_batch
+
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", tiny_config(event_polarity_offset=0.25))
+    g = torch.Generator().manual_seed(0)
+    b = sample_batch(t.data, t.pair_ids, t.pixels, t.events, 400, 0.5, g, False)
+    n, ch = len(b.counts), torch.cat([b.channel, b.channel])
+    logs = _own_log(tiny_dataset["sim"].scene, b.o, b.d, ch)
+    d = logs[n:] - logs[:n]
+
+    def slope(kappa: float) -> float:
+        target = t.data.theta * event_counts(b, kappa).numpy()
+        return float(np.sum(target * d) / np.sum(d * d))
+
+    assert torch.equal(event_counts(b, 0.0), b.counts)
+    assert slope(0.0) < 0.95
+    assert abs(slope(t.cfg.event_polarity_offset) - 1) < 0.5 * abs(slope(0.0) - 1)
+
+
+def test_the_polarity_step_is_the_pairs_change_of_last_polarity(tiny_dataset):
+    """p_j - p_i of the pair and pixel drawn: a pair's count at one pixel is set to the pair's
+    index, so each sample says which pair it is."""
+    from evhdr.data import load_dataset
+    from evhdr.train import sample_batch
+
+    data = load_dataset(tiny_dataset["path"])
+    n_pairs, n_frames = len(data.pairs), data.n_frames
+    data.counts[:, 5, 7] = torch.arange(n_pairs, dtype=data.counts.dtype)
+    data.last_polarity[:, 5, 7] = torch.tensor([(-1, 0, 1)[f % 3] for f in range(n_frames)])
+    pixels = torch.tensor([5 * data.width + 7])
+    g = torch.Generator().manual_seed(0)
+    b = sample_batch(data, torch.arange(n_pairs), pixels, pixels[:0], 300, 0.0, g, False)
+    k = b.counts.long()
+    want = data.last_polarity[data.pairs[k, 1], 5, 7] - data.last_polarity[data.pairs[k, 0], 5, 7]
+    assert torch.equal(b.polarity_step, want.float())
+    assert set(b.polarity_step.tolist()) >= {-2.0, -1.0, 1.0, 2.0}
+
+
 def test_anchor_times_fall_back_to_the_exposure_start(tiny_dataset):
     from evhdr.data import load_dataset
     from evhdr.train import anchor_times
@@ -483,3 +526,19 @@ def test_a_run_shorter_than_its_schedule_is_warned(tiny_dataset, tmp_path, capsy
     fits = tiny_config(iters=20, event_warmup=(0, 5), upsample_at=[10], occupancy_every=10)
     train(tiny_dataset["path"], tmp_path / "fits", fits, progress=False)
     assert "warning" not in capsys.readouterr().out
+
+
+def test_the_polarity_offset_refuses_a_dataset_without_last_polarity(tiny_dataset, tmp_path):
+    import shutil
+
+    import h5py
+
+    from evhdr.train import Trainer
+
+    old = tmp_path / "old.h5"
+    shutil.copy(tiny_dataset["path"], old)
+    with h5py.File(old, "a") as f:
+        del f["inter/last_polarity"]
+    Trainer(old, tmp_path / "plain", tiny_config())  # the plain count does not need it
+    with pytest.raises(EvhdrError, match="no inter/last_polarity.*slice it again"):
+        Trainer(old, tmp_path / "offset", tiny_config(event_polarity_offset=0.25))

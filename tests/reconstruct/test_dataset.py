@@ -46,6 +46,10 @@ def test_dataset_contents(dataset, small_sim):
         ages = f["inter/event_age_us"][:]
         assert ages.shape == (n, 72, 96) and ages.dtype == np.int32
         assert np.all(ages[0] == -1)  # no event before the first frame is counted
+        pol = f["inter/last_polarity"][:]
+        assert pol.shape == ages.shape and pol.dtype == np.int8
+        assert np.array_equal(pol != 0, ages >= 0)  # a polarity where, and only where, one fired
+        assert set(np.unique(pol)) == {-1, 0, 1}
         # a pixel with events in a pair last fired inside it, before the pair's second frame
         for (_, j), (t0, t1), c in zip(pairs, iv, f["inter/counts"][:], strict=True):
             a = ages[j][c != 0]

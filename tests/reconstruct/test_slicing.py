@@ -4,10 +4,10 @@ from capture.recording import EVENT_DTYPE
 from reconstruct.slicing import (
     accumulate,
     consecutive_counts,
-    event_ages,
     exposure_blur,
     exposure_blur_reference,
     interval_bounds,
+    last_events,
     pair_counts,
 )
 
@@ -61,12 +61,32 @@ def test_exposure_blur_matches_reference_loop():
     assert np.allclose(fast, slow, rtol=1e-5)
 
 
-def test_event_ages_give_the_last_event_before_each_boundary_since_the_first():
-    # pixel (0,0): events at 5 and 12; pixel (1,0): one at 10, exactly on a boundary;
-    # an event before the first boundary does not count
-    ev = _ev([(-3, 1, 0, 1), (5, 0, 0, 1), (10, 1, 0, -1), (12, 0, 0, 1), (25, 0, 0, 1)])
-    a = event_ages(ev, np.array([0, 10, 20]), 2, 1)
+def test_last_events_give_the_last_event_before_each_boundary_since_the_first():
+    # pixel (0,0): events at 5 (+) and 12 (-); pixel (1,0): one at 10 (-), exactly on a
+    # boundary; an event before the first boundary does not count
+    ev = _ev([(-3, 1, 0, 1), (5, 0, 0, 1), (10, 1, 0, -1), (12, 0, 0, -1), (25, 0, 0, 1)])
+    a, p = last_events(ev, np.array([0, 10, 20]), 2, 1)
     assert a[:, 0, :].tolist() == [[-1, -1], [5, -1], [8, 10]]
+    assert p[:, 0, :].tolist() == [[0, 0], [1, 0], [-1, -1]]
+    assert a.dtype == np.int32 and p.dtype == np.int8
     # the count between boundaries is the sum over (last event before i, last before j]
     c = consecutive_counts(ev, np.array([0, 10, 20]), 2, 1)
-    assert c[1, 0].tolist() == [1, -1]
+    assert c[1, 0].tolist() == [-1, -1]
+
+
+def test_last_events_match_a_loop_over_random_events():
+    rng = np.random.default_rng(3)
+    n = 3000
+    ev = np.zeros(n, EVENT_DTYPE)
+    ev["t"] = np.sort(rng.integers(0, 5000, n))
+    ev["x"], ev["y"] = rng.integers(0, 6, n), rng.integers(0, 4, n)
+    ev["p"] = rng.choice([-1, 1], n)
+    bounds = np.array([400, 1000, 1001, 2500, 4999])
+    ages, pol = last_events(ev, bounds, 6, 4)
+    for k, b in enumerate(bounds):
+        t_last = np.full((4, 6), -1)
+        p_last = np.zeros((4, 6), int)
+        for e in ev[(ev["t"] >= bounds[0]) & (ev["t"] < b)]:  # time order: the last one stays
+            t_last[e["y"], e["x"]], p_last[e["y"], e["x"]] = e["t"], e["p"]
+        assert np.array_equal(ages[k], np.where(t_last >= 0, b - t_last, -1))
+        assert np.array_equal(pol[k], p_last)
