@@ -27,6 +27,19 @@ def log_intensity(radiance_c: np.ndarray) -> np.ndarray:
     return np.log(radiance_c.astype(np.float64) + LOG_EPS)
 
 
+def log_intensity_along(
+    scene, origins: np.ndarray, dirs: np.ndarray, channel: np.ndarray
+) -> np.ndarray:
+    """What a simulated pixel compares (``log_intensity`` of its own channel) along each ray:
+    origins, dirs [S, 3] world frame (dirs unit), channel [S] (0 R, 1 G, 2 B) -> [S] float64.
+    The ground truth of an event count's log change, for checks of how the events read."""
+    out = np.empty(len(origins))
+    for k in range(len(origins)):  # Scene.render takes rays from one origin at a time
+        rgb, _ = scene.render(np.asarray(origins[k], np.float64), np.asarray(dirs[k : k + 1]))
+        out[k] = log_intensity(rgb[0, int(channel[k])])
+    return out
+
+
 class EventGenerator:
     """Feed it (time, per-pixel log intensity) in time order; collect events with ``events()``."""
 
