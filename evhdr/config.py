@@ -13,7 +13,6 @@ from pydantic import (
     ValidationError,
     ValidationInfo,
     field_validator,
-    model_validator,
 )
 
 from capture.errors import EvhdrError, first_validation_error
@@ -138,7 +137,7 @@ class TrainConfig(BaseModel):
         "over-exposed, 12 minutes, 31.16 -> 26.97 (2687 -> 1449 steps). So it is no default",
     )
     event_polarity_offset: float = Field(
-        0.25,
+        0.0,
         ge=0,
         le=0.5,
         description="kappa: L_e compares the rendered log change of a pair (i, j) with theta x "
@@ -146,17 +145,16 @@ class TrainConfig(BaseModel):
         "last event before each frame (the dataset's inter/last_polarity; 0 where none). "
         "Between its events a pixel's level sits up to a threshold either side of its "
         "reference, and after a rise more often above it, so the plain count reads the larger "
-        "changes short and L_e squeezes the field's log contrast. Against the simulator's "
-        "truth (bench/event_reading.py, 173x130, the training draw), the slope of L_e's "
-        "target on the true change, plain -> 0.25 -> 0.5: desk 0.917 -> 0.967 -> 1.018, "
-        "studio 0.940 -> 0.976 -> 1.012, gallery 0.961 -> 0.995 -> 1.030; blur motion 0.91 / "
-        "0.88 / 0.83 -> 0.95 / 0.91 / 0.85. Measured, 346x260, COLMAP poses, 2000 steps, "
-        "novel views, the same dataset, 0 -> 0.25, HDR PSNR: the default recording 30.72 -> "
-        "31.14, desk under-exposed 28.10 -> 28.43, blur 29.84 -> 31.02 (SSIM, LPIPS, LDR and "
-        "CRF better too), held-out gallery under-exposed 26.92 -> 26.91 (SSIM 0.844 -> 0.841, "
-        "CRF 0.0153 -> 0.0128) (docs/benchmarks.md, session 36). The lean depends on the "
-        "motion as well as on the sensor; unmeasured on a real DAVIS. 0 = the paper's plain "
-        "count; unset, it is 0 where event_anchor or event_expected reads the count instead",
+        "changes short. Against the simulator's truth (bench/event_reading.py, 173x130, the "
+        "training draw), the slope of L_e's target on the true change, plain -> 0.25 -> 0.5: "
+        "desk 0.917 -> 0.967 -> 1.018, studio 0.940 -> 0.976 -> 1.012, gallery 0.961 -> "
+        "0.995 -> 1.030. But the better target gave a better field on some recordings only. "
+        "Measured, 346x260, COLMAP poses, 2000 steps, novel views, the same dataset, 0 -> "
+        "0.25, HDR PSNR: the default recording 30.72 -> 31.14, desk under-exposed 28.10 -> "
+        "28.43, desk blur 29.84 -> 31.02, held-out gallery blur 26.20 -> 26.44 (its CRF "
+        "worse), but studio 28.09 -> 27.88 and held-out gallery under-exposed 26.92 -> "
+        "26.91; the quick suite (96x72, 400 steps) -0.35 dB mean, worse in 9 of 12 runs "
+        "(docs/benchmarks.md, session 36). So it is no default; it may help a blurred recording",
     )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
@@ -309,24 +307,16 @@ class TrainConfig(BaseModel):
             )
         return v
 
-    @field_validator("event_polarity_offset")  # runs only when it is given
+    @field_validator("event_polarity_offset")
     @classmethod
     def _polarity(cls, v: float, info: ValidationInfo) -> float:
         if v > 0 and (info.data.get("event_anchor") or info.data.get("event_expected")):
             raise ValueError(
                 "corrects the plain count; event_anchor (which reads the count where it is "
                 "exact) and event_expected (which models the slack as unknown) take its place, "
-                "so use one of the three (event_polarity_offset: 0 with either)"
+                "so use one of the three"
             )
         return v
-
-    @model_validator(mode="after")
-    def _polarity_default(self) -> TrainConfig:
-        if (self.event_anchor or self.event_expected) and (
-            "event_polarity_offset" not in self.model_fields_set
-        ):
-            self.event_polarity_offset = 0.0  # the other reading of the count takes its place
-        return self
 
     @property
     def occupancy_start(self) -> int:

@@ -54,8 +54,6 @@ def test_the_polarity_offset_refuses_the_other_readings_of_the_count():
         with pytest.raises(EvhdrError, match=r"^training setting event_polarity_offset: .*one of"):
             load_train_config(None, event_polarity_offset=0.25, **{other: True})
         assert load_train_config(None, event_polarity_offset=0.0, **{other: True})
-        assert load_train_config(None, **{other: True}).event_polarity_offset == 0.0  # unset
-    assert load_train_config(None).event_polarity_offset == 0.25
     with pytest.raises(EvhdrError, match="event_polarity_offset"):
         load_train_config(None, event_polarity_offset=0.6)
 

@@ -43,9 +43,7 @@ def test_hdr_psnr_rises_above_floor(full_run, tiny_dataset):
     s = fit_scale(pred, gt)
     psnr = np.mean([hdr_metrics(p, g, scale=s)["hdr_psnr"] for p, g in zip(pred, gt, strict=True)])
     print(f"tiny run HDR PSNR (scale-fitted): {psnr:.2f} dB after {t.step} steps")
-    # measured over seeds 0-3: 17.81-18.42 dB (event_polarity_offset 0: 17.99-18.63); the
-    # untrained field 11.66, 60 steps (frames only) 17.35
-    assert psnr > 17.5
+    assert psnr > 18.0
 
 
 def test_event_loss_helps_the_over_exposed_region(full_run, frames_only_run, tiny_dataset):
@@ -421,7 +419,7 @@ def test_the_polarity_offset_reads_the_change_the_scene_made(tiny_dataset, tmp_p
     (the offset with its sign flipped: 0.874)."""
     from evhdr.train import Trainer, event_counts, sample_batch
 
-    t = Trainer(tiny_dataset["path"], tmp_path / "run", tiny_config())
+    t = Trainer(tiny_dataset["path"], tmp_path / "run", tiny_config(event_polarity_offset=0.25))
     g = torch.Generator().manual_seed(0)
     b = sample_batch(t.data, t.pair_ids, t.pixels, t.events, 400, 0.5, g, False)
     n, ch = len(b.counts), torch.cat([b.channel, b.channel])
