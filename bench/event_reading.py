@@ -5,13 +5,14 @@ one), the training draw of (pair, pixel) samples (train.sample_batch, the defaul
 and the true change d of the pixel's own log intensity between the pair's exposure starts
 (capture.sim.events.log_intensity_along). For each kappa, L_e's target T = theta x (count +
 kappa x (p_j - p_i)) (TrainConfig.event_polarity_offset): its least-squares slope on d (1 =
-the field is pushed to the true contrast; below 1, squeezed) and its shortfall
-mean(sign(d) x (d - T)) by band of |d|.
+the field is pushed to the true contrast; below 1, squeezed), its root-mean-square error
+against d (how far one sample's target sits from the truth, bias and scatter together) and its
+shortfall mean(sign(d) x (d - T)) by band of |d|.
 
     .venv/bin/python bench/event_reading.py [--scenes desk,studio,gallery] [--size 173x130]
 
-Ends with: RESULT slope_k0=... slope_k0.125=... slope_k0.25=... slope_k0.5=... (means over the
-recordings)"""
+Ends with: RESULT slope_k0=... slope_k0.5=... rmse_k0=... rmse_k0.5=... (means over the
+recordings, each kappa)"""
 
 from __future__ import annotations
 
@@ -37,7 +38,8 @@ MOTIONS = {"default": "over-exposed", "blur": "blur"}  # a preset with each moti
 
 
 def measure(sim: Simulation, dataset: Path, samples: int, seed: int) -> dict:
-    """Per kappa: slope of T on d and the shortfall per band (NaN with under 20 samples)."""
+    """Per kappa: slope of T on d, T's RMS error against d (log units) and the shortfall per
+    band (NaN with under 20 samples)."""
     data = load_dataset(dataset)
     pair_ids = torch.arange(len(data.pairs))
     pixels = torch.nonzero(data.valid.reshape(-1))[:, 0]
@@ -54,7 +56,11 @@ def measure(sim: Simulation, dataset: Path, samples: int, seed: int) -> dict:
         for lo, hi in BANDS:
             m = (np.abs(d) >= lo) & (np.abs(d) < hi)
             short.append(float(np.mean(np.sign(d[m]) * (d[m] - t[m]))) if m.sum() >= 20 else np.nan)
-        out[kappa] = {"slope": float(np.sum(t * d) / np.sum(d * d)), "short": short}
+        out[kappa] = {
+            "slope": float(np.sum(t * d) / np.sum(d * d)),
+            "rmse": float(np.sqrt(np.mean((t - d) ** 2))),
+            "short": short,
+        }
     return out
 
 
@@ -67,6 +73,7 @@ def main() -> None:
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     slopes: dict[float, list[float]] = {k: [] for k in KAPPAS}
+    rmses: dict[float, list[float]] = {k: [] for k in KAPPAS}
     bands = " ".join(f"{lo}-{hi}" for lo, hi in BANDS)
     print(f"shortfall by |d| band ({bands}); slope of the target on the true change")
     with tempfile.TemporaryDirectory() as tmp:
@@ -81,12 +88,15 @@ def main() -> None:
                 res = measure(sim, rec.with_suffix(".h5"), args.samples, seed=0)
                 for kappa, r in res.items():
                     slopes[kappa].append(r["slope"])
+                    rmses[kappa].append(r["rmse"])
                     short = " ".join(f"{v:+.3f}" for v in r["short"])
                     print(
-                        f"{scene:8s} {motion:8s} kappa {kappa:<5} slope {r['slope']:.3f}  {short}"
+                        f"{scene:8s} {motion:8s} kappa {kappa:<5} slope {r['slope']:.3f} "
+                        f"rmse {r['rmse']:.4f}  {short}"
                     )
-    means = " ".join(f"slope_k{k:g}={np.mean(v):.3f}" for k, v in slopes.items())
-    print(f"RESULT {means}")
+    means = [f"slope_k{k:g}={np.mean(v):.3f}" for k, v in slopes.items()]
+    means += [f"rmse_k{k:g}={np.mean(v):.4f}" for k, v in rmses.items()]
+    print(f"RESULT {' '.join(means)}")
 
 
 if __name__ == "__main__":
