@@ -149,6 +149,21 @@ class TrainConfig(BaseModel):
         "26.91; the quick suite (96x72, 400 steps) -0.35 dB mean, worse in 9 of 12 runs "
         "(docs/benchmarks.md, session 36). So it is no default; it may help a blurred recording",
     )
+    event_threshold_sigma: float = Field(
+        0.0,
+        ge=0,
+        le=0.3,
+        description="the spread of the pixels' contrast thresholds (log units, one std per "
+        "pixel and polarity; v2e's and this simulator's 0.03; 0 = off, every sample weighs "
+        "the same): L_e weighs a (pair, pixel) sample by 1 / (1 + 2 sigma^2 n_on n_off / "
+        "theta^2), normalised to a mean of 1 over the batch, n_on and n_off its ON and OFF "
+        "events (the dataset's inter/event_total and inter/counts). A pixel swung up and down "
+        "between two frames gathers a net count that drifts from its net change by sigma x "
+        "(n_on - n_off) in the thresholds' mismatch; beyond what a change of the same net "
+        "count would carry, that adds a variance 2 sigma^2 n_on n_off beside about one "
+        "threshold's worth (theta^2) in every sample, so this is the inverse-variance weight. "
+        "A pixel whose events all go one way keeps weight 1",
+    )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
         description="L_e's weight ramps from 0 at the first step to w_event at the second: the "

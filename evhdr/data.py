@@ -30,6 +30,7 @@ class TrainData:
     depth_range: tuple[float, float]
     event_age_us: torch.Tensor | None = None  # [N, H, W] int32, -1 none; older files lack it
     last_polarity: torch.Tensor | None = None  # [N, H, W] int8, 0 none; older files lack it
+    event_total: torch.Tensor | None = None  # [P, H, W] int16 ON + OFF; older files lack it
 
     @property
     def n_frames(self) -> int:
@@ -68,11 +69,19 @@ def load_dataset(path: str | Path) -> TrainData:
             depth_range=tuple(float(v) for v in f["scene/depth_range"][:]),
             event_age_us=_optional(f, "inter/event_age_us"),
             last_polarity=_optional(f, "inter/last_polarity"),
+            event_total=_optional_counts(f, "inter/event_total"),
         )
 
 
 def _optional(f: h5py.File, name: str) -> torch.Tensor | None:
     return torch.from_numpy(f[name][:]) if name in f else None
+
+
+def _optional_counts(f: h5py.File, name: str) -> torch.Tensor | None:
+    """An event-count array as int16 (a count beyond its range is held at its maximum)."""
+    if name not in f:
+        return None
+    return torch.from_numpy(np.minimum(f[name][:], np.iinfo(np.int16).max).astype(np.int16))
 
 
 def frustum_aabb(

@@ -111,6 +111,9 @@ class Batch:
     # p_j - p_i: the change of the pixel's last event polarity between the pair's frames [B]
     # (TrainConfig.event_polarity_offset); None where the dataset lacks inter/last_polarity
     polarity_step: torch.Tensor | None = None
+    # ON + OFF events of each sample's pair at its pixel [B] (TrainConfig.event_threshold_sigma);
+    # None where the dataset lacks inter/event_total
+    event_total: torch.Tensor | None = None
     # event_anchor: the M rays L_e needs beyond the frames' [M, 3], and for each of its 2B
     # ends the index of its ray in (the frames' 2B rays, then these M) [2B]
     o_e: torch.Tensor | None = None
@@ -166,6 +169,8 @@ def sample_batch(
     if data.last_polarity is not None:
         lp = data.last_polarity
         b.polarity_step = (lp[fj, v, u] - lp[fi, v, u]).float()
+    if data.event_total is not None:
+        b.event_total = data.event_total[k, v, u].float()
     if anchors is not None:
         t = anchor_times(data, f, vv, uu, int(anchors.timestamps_us[0]))
         moved = t != torch.from_numpy(data.timestamps_us)[f]
@@ -200,6 +205,18 @@ def event_counts(b: Batch, polarity_offset: float) -> torch.Tensor:
     if polarity_offset == 0:
         return b.counts
     return b.counts + polarity_offset * b.polarity_step
+
+
+def swing_weights(
+    counts: torch.Tensor, total: torch.Tensor, sigma: float, theta: float
+) -> torch.Tensor:
+    """[B] L_e's inverse-variance weights under the thresholds' mismatch
+    (TrainConfig.event_threshold_sigma): 1 / (1 + 2 sigma^2 n_on n_off / theta^2), with
+    n_on, n_off = (total +- count) / 2 the sample's ON and OFF events, normalised to a mean of
+    1 (so L_e keeps its weight beside L_c). counts [B] signed, total [B] ON + OFF."""
+    on_off = (total.pow(2) - counts.pow(2)).clamp(min=0) / 4  # n_on x n_off
+    w = 1.0 / (1.0 + 2.0 * sigma**2 * on_off / theta**2)
+    return w / w.mean()
 
 
 def draw_weights(counts: torch.Tensor, event_share: float, event_fraction: float) -> torch.Tensor:
@@ -287,6 +304,11 @@ class Trainer:
             raise EvhdrError(
                 f"{dataset}: has no inter/last_polarity (sliced by an older evhdr); slice it "
                 "again with `evhdr slice`, or train with event_polarity_offset 0."
+            )
+        if cfg.event_threshold_sigma > 0 and self.data.event_total is None:
+            raise EvhdrError(
+                f"{dataset}: has no inter/event_total (sliced by an older evhdr); slice it "
+                "again with `evhdr slice`, or train with event_threshold_sigma 0."
             )
         self.anchors = None  # TrainConfig.event_anchor: the training frames' poses
         if cfg.event_anchor:
@@ -379,6 +401,9 @@ class Trainer:
         w_e = None
         if cfg.event_share_unbiased:
             w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
+        if cfg.event_threshold_sigma > 0:
+            w_s = swing_weights(b.counts, b.event_total, cfg.event_threshold_sigma, self.theta)
+            w_e = w_s.to(dev) if w_e is None else w_e * w_s.to(dev)
         if self.w_event < cfg.w_event:  # event_follows_level lowered it, but not where clipped
             whole = clipped_whole(b.target, b.channel, self.w_event / cfg.w_event).to(dev)
             w_e = whole if w_e is None else w_e * whole

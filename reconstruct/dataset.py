@@ -106,8 +106,9 @@ def build_dataset(
     starts = rec.frame_t_us[idx]
     exps = rec.frame_exposure_us[idx]
     cons = consecutive_counts(events, starts, w, h)
+    cons_total = consecutive_counts(events, starts, w, h, signed=False)
     ages, polarity = last_events(events, starts, w, h)
-    pairs, counts, intervals = [], [], []
+    pairs, counts, totals, intervals = [], [], [], []
     for step in cfg.pair_steps:
         if step >= len(idx):
             warnings.append(f"pair step {step} skipped: only {len(idx)} frames")
@@ -117,7 +118,9 @@ def build_dataset(
             pairs.append((k, k + step))
             intervals.append((starts[k], starts[k + step]))
         counts.append(c)
+        totals.append(pair_counts(cons_total, step))
     counts = np.concatenate(counts) if counts else np.zeros((0, h, w), np.int32)
+    totals = np.concatenate(totals) if totals else np.zeros((0, h, w), np.int32)
     for (a, b), c in zip(pairs, counts, strict=True):
         if not np.any(c):
             warnings.append(f"no events between frames {a} and {b}")
@@ -137,8 +140,8 @@ def build_dataset(
     mask = ~hot_pixel_mask(events, w, h, cfg.hot_pixel_sigmas)
     frames = rec.frames_rgb()[idx]
     if cam.distorted and cfg.undistort:
-        frames, counts, eexp, chan, mask, ages, polarity = _undistort(
-            cam, frames, counts, eexp, chan, mask, ages, polarity
+        frames, counts, totals, eexp, chan, mask, ages, polarity = _undistort(
+            cam, frames, counts, totals, eexp, chan, mask, ages, polarity
         )
         cam = cam.undistorted()
     for wmsg in warnings:
@@ -154,6 +157,7 @@ def build_dataset(
         pairs=np.array(pairs, np.int64).reshape(-1, 2),
         interval_us=np.array(intervals, np.int64).reshape(-1, 2),
         counts=counts,
+        event_total=totals,
         eexp=eexp,
         n_intra=n_intra,
         event_age_us=ages,
@@ -171,7 +175,7 @@ def _filter(events: np.ndarray, w: int, h: int, cfg: SliceConfig) -> np.ndarray:
     return events
 
 
-def _undistort(cam: Camera, frames, counts, eexp, chan, mask, ages, polarity):
+def _undistort(cam: Camera, frames, counts, totals, eexp, chan, mask, ages, polarity):
     """Resample to the pinhole camera with the same K: frames bilinear; event maps, channel
     map and mask nearest, so every pixel keeps one sensor pixel's events and its channel."""
     import cv2
@@ -185,11 +189,14 @@ def _undistort(cam: Camera, frames, counts, eexp, chan, mask, ages, polarity):
         return cv2.remap(img, mx, my, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
 
     frames = np.stack([remap(f, cv2.INTER_LINEAR) for f in frames])
-    counts = (
-        np.stack([remap(c.astype(np.float32), cv2.INTER_NEAREST) for c in counts]).astype(np.int32)
-        if len(counts)
-        else counts
-    )
+
+    def remap_counts(c):  # [P, H, W] int32
+        if not len(c):
+            return c
+        maps = [remap(m.astype(np.float32), cv2.INTER_NEAREST) for m in c]
+        return np.stack(maps).astype(np.int32)
+
+    counts, totals = remap_counts(counts), remap_counts(totals)
     eexp = np.stack([remap(e, cv2.INTER_NEAREST, 1) for e in eexp])
     # float64 holds every int32 age exactly (float32 would round ages beyond 16 s)
     ages = np.stack([remap(a.astype(np.float64), cv2.INTER_NEAREST, -1) for a in ages])
@@ -199,7 +206,7 @@ def _undistort(cam: Camera, frames, counts, eexp, chan, mask, ages, polarity):
     chan = remap(chan.astype(np.uint8), cv2.INTER_NEAREST).astype(np.int8)
     inside = remap(np.ones(mask.shape, np.uint8), cv2.INTER_NEAREST) > 0
     mask = remap(mask.astype(np.uint8), cv2.INTER_NEAREST).astype(bool) & inside
-    return frames, counts, eexp, chan, mask, ages, polarity
+    return frames, counts, totals, eexp, chan, mask, ages, polarity
 
 
 def file_sha256(path: Path) -> str:
@@ -225,6 +232,7 @@ class Slices:
     pairs: np.ndarray  # [P, 2] frame indices i, j
     interval_us: np.ndarray  # [P, 2] the events' window [t_i, t_j)
     counts: np.ndarray  # [P, H, W] signed event counts
+    event_total: np.ndarray  # [P, H, W] events of either polarity (ON + OFF)
     eexp: np.ndarray  # [N, H, W] E_exp of each exposure
     n_intra: np.ndarray  # [N] intra-exposure events
     event_age_us: np.ndarray  # [N, H, W] time since the pixel's last event, -1 none
@@ -290,12 +298,10 @@ def _write(out: Path, s: Slices, cam: Camera, depth_range, attrs: dict) -> None:
         f.create_dataset("pixels/valid", data=s.valid)
         f.create_dataset("inter/pairs", data=s.pairs)
         f.create_dataset("inter/interval_us", data=s.interval_us)
-        f.create_dataset(
-            "inter/counts",
-            data=s.counts.astype(np.int16 if np.abs(s.counts).max(initial=0) < 32000 else np.int32),
-            chunks=chunk if len(s.counts) else None,
-            **gz,
-        )
+        for name, c in (("inter/counts", s.counts), ("inter/event_total", s.event_total)):
+            small = np.abs(c).max(initial=0) < 32000
+            data = c.astype(np.int16 if small else np.int32)
+            f.create_dataset(name, data=data, chunks=chunk if len(c) else None, **gz)
         f.create_dataset("intra/eexp", data=s.eexp, chunks=chunk, **gz)
         f.create_dataset("intra/n_events", data=s.n_intra)
         f.create_dataset("inter/event_age_us", data=s.event_age_us, chunks=chunk, **gz)

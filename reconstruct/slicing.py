@@ -32,9 +32,9 @@ def _polarity_keys(events: np.ndarray, width: int) -> np.ndarray:
     return key
 
 
-def _signed_bincount(keys: np.ndarray, npix: int) -> np.ndarray:
+def _signed_bincount(keys: np.ndarray, npix: int, signed: bool = True) -> np.ndarray:
     c = np.bincount(keys, minlength=2 * npix).reshape(npix, 2)
-    return (c[:, 1] - c[:, 0]).astype(np.int32)
+    return (c[:, 1] - c[:, 0] if signed else c[:, 1] + c[:, 0]).astype(np.int32)
 
 
 def accumulate(events: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -44,10 +44,11 @@ def accumulate(events: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def consecutive_counts(
-    events: np.ndarray, boundaries_us: np.ndarray, width: int, height: int
+    events: np.ndarray, boundaries_us: np.ndarray, width: int, height: int, signed: bool = True
 ) -> np.ndarray:
     """[K-1, H, W] int32 signed counts between consecutive boundaries (K sorted timestamps):
-    segment k is [boundaries[k], boundaries[k + 1]). One key pass over the events, then one
+    segment k is [boundaries[k], boundaries[k + 1]). With ``signed`` False, the number of
+    events of either polarity instead (ON + OFF). One key pass over the events, then one
     bincount per segment on a contiguous slice."""
     idx = search_time(events, np.asarray(boundaries_us, np.int64))
     keys = _polarity_keys(events[idx[0] : idx[-1]], width)
@@ -55,7 +56,7 @@ def consecutive_counts(
     npix = width * height
     out = np.empty((len(idx) - 1, height, width), np.int32)
     for k in range(len(idx) - 1):
-        out[k] = _signed_bincount(keys[idx[k] : idx[k + 1]], npix).reshape(height, width)
+        out[k] = _signed_bincount(keys[idx[k] : idx[k + 1]], npix, signed).reshape(height, width)
     return out
 
 

@@ -538,3 +538,47 @@ def test_the_polarity_offset_refuses_a_dataset_without_last_polarity(tiny_datase
     Trainer(old, tmp_path / "plain", tiny_config(event_polarity_offset=0.0))  # needs none
     with pytest.raises(EvhdrError, match="no inter/last_polarity.*slice it again"):
         Trainer(old, tmp_path / "offset", tiny_config(event_polarity_offset=0.25))
+
+
+def test_swing_weights_spare_one_way_changes_and_discount_swings():
+    """1 / (1 + 2 sigma^2 n_on n_off / theta^2), mean 1: a pixel whose events all go one way
+    weighs as much as one without events, and one swung 20 times each way far less."""
+    from evhdr.train import swing_weights
+
+    counts = torch.tensor([0.0, 10.0, -10.0, 0.0, 2.0])
+    total = torch.tensor([0.0, 10.0, 10.0, 40.0, 40.0])  # the last two: 20/20 and 21/19
+    w = swing_weights(counts, total, sigma=0.03, theta=0.3)
+    assert w.mean().item() == pytest.approx(1.0)
+    assert w[0] == w[1] == w[2]
+    assert w[3] / w[0] == pytest.approx(1 / (1 + 2 * 0.01 * 400))
+    assert w[4] / w[0] == pytest.approx(1 / (1 + 2 * 0.01 * 21 * 19))
+
+
+def test_the_batch_carries_each_samples_event_total(tiny_dataset):
+    from evhdr.data import load_dataset
+    from evhdr.train import sample_batch
+
+    data = load_dataset(tiny_dataset["path"])
+    n_pairs = len(data.pairs)
+    data.event_total[:, 5, 7] = torch.arange(n_pairs, dtype=data.event_total.dtype) + 100
+    data.counts[:, 5, 7] = torch.arange(n_pairs, dtype=data.counts.dtype)
+    pixels = torch.tensor([5 * data.width + 7])
+    g = torch.Generator().manual_seed(0)
+    b = sample_batch(data, torch.arange(n_pairs), pixels, pixels[:0], 300, 0.0, g, False)
+    assert torch.equal(b.event_total, b.counts + 100)  # the same pair's, at the same pixel
+
+
+def test_the_threshold_spread_refuses_a_dataset_without_event_totals(tiny_dataset, tmp_path):
+    import shutil
+
+    import h5py
+
+    from evhdr.train import Trainer
+
+    old = tmp_path / "old.h5"
+    shutil.copy(tiny_dataset["path"], old)
+    with h5py.File(old, "a") as f:
+        del f["inter/event_total"]
+    Trainer(old, tmp_path / "plain", tiny_config(event_threshold_sigma=0.0))  # needs none
+    with pytest.raises(EvhdrError, match="no inter/event_total.*slice it again"):
+        Trainer(old, tmp_path / "spread", tiny_config(event_threshold_sigma=0.03))

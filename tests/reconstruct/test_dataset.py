@@ -50,6 +50,16 @@ def test_dataset_contents(dataset, small_sim):
         assert pol.shape == ages.shape and pol.dtype == np.int8
         assert np.array_equal(pol != 0, ages >= 0)  # a polarity where, and only where, one fired
         assert set(np.unique(pol)) == {-1, 0, 1}
+        total, counts = f["inter/event_total"][:], f["inter/counts"][:]
+        assert total.shape == counts.shape and total.dtype == np.int16
+        # either polarity's events: at least the net's, and ON, OFF = (total +- count) / 2 whole
+        assert np.all(total >= np.abs(counts)) and np.all((total - counts) % 2 == 0)
+        ev = rec.events
+        t0, t1 = f["inter/interval_us"][0]
+        inside = ev[(ev["t"] >= t0) & (ev["t"] < t1)]
+        on = np.zeros((72, 96), int)
+        np.add.at(on, (inside["y"], inside["x"]), inside["p"] > 0)
+        assert np.array_equal((total[0] + counts[0]) // 2, on)
         # a pixel with events in a pair last fired inside it, before the pair's second frame
         for (_, j), (t0, t1), c in zip(pairs, iv, f["inter/counts"][:], strict=True):
             a = ages[j][c != 0]

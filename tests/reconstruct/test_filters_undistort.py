@@ -94,11 +94,14 @@ def test_undistortion_matches_a_pinhole_rendering(tmp_path):
         valid = f["pixels/valid"][:]
         K = f["intrinsics/K"][:]
         ages, counts = f["inter/event_age_us"][:], f["inter/counts"][0]
+        total = f["inter/event_total"][0]
         pol = f["inter/last_polarity"][:]
         j = f["inter/pairs"][0, 1]
     # the ages are resampled with the counts: a pixel with events has fired, the rest stays int
     assert ages.dtype == np.int32 and np.all(ages[j][counts != 0] >= 0)
     assert pol.dtype == np.int8 and np.array_equal(pol != 0, ages >= 0)  # resampled alike
+    # resampled alike: each pixel's ON and OFF counts, (total +- count) / 2, stay whole
+    assert np.all(total >= np.abs(counts)) and np.all((total - counts) % 2 == 0)
     ref = pin.recording.frames[0][..., ::-1].astype(float)
     inner = valid.copy()
     inner[:4], inner[-4:], inner[:, :4], inner[:, -4:] = False, False, False, False

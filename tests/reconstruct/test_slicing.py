@@ -37,6 +37,15 @@ def test_consecutive_counts_boundary_events_go_to_later_interval():
     assert pair_counts(c, 2)[0, 0].tolist() == [1, 1]
 
 
+def test_unsigned_counts_give_each_pixels_events_of_either_polarity():
+    ev = _ev([(0, 0, 0, 1), (5, 0, 0, -1), (6, 0, 0, 1), (12, 1, 0, -1), (14, 0, 0, -1)])
+    total = consecutive_counts(ev, np.array([0, 10, 20]), 2, 1, signed=False)
+    signed = consecutive_counts(ev, np.array([0, 10, 20]), 2, 1)
+    assert total[:, 0, :].tolist() == [[3, 0], [1, 1]]  # ON + OFF, where the net is 1, -1, -1
+    assert signed[:, 0, :].tolist() == [[1, 0], [-1, -1]]
+    assert pair_counts(total, 2)[0, 0].tolist() == [4, 1]
+
+
 def test_exposure_blur_closed_form():
     theta, s, dt = 0.3, 100, 1000
     # pixel (0,0): +1 at 25% of the exposure, +1 at 50%: E = .25 + .25 e^.3 + .5 e^.6
