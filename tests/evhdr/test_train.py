@@ -582,3 +582,20 @@ def test_the_threshold_spread_refuses_a_dataset_without_event_totals(tiny_datase
     Trainer(old, tmp_path / "plain", tiny_config(event_threshold_sigma=0.0))  # needs none
     with pytest.raises(EvhdrError, match="no inter/event_total.*slice it again"):
         Trainer(old, tmp_path / "spread", tiny_config(event_threshold_sigma=0.03))
+
+
+def test_the_threshold_spread_weighs_l_e_only_where_pixels_swung(tiny_dataset, tmp_path):
+    """The same step's L_e with and without the weight: alike where every pixel's events go
+    one way, apart once half the pixels are swung."""
+    from evhdr.train import Trainer
+
+    def l_e(sigma: float, swung: bool, name: str) -> float:
+        t = Trainer(tiny_dataset["path"], tmp_path / name, tiny_config(event_threshold_sigma=sigma))
+        t.data.event_total = t.data.counts.abs()
+        if swung:
+            t.data.event_total[:, :, : t.data.width // 2] += 30
+        t.step = 5
+        return t.train_step()["L_e"]
+
+    assert l_e(0.03, False, "a") == pytest.approx(l_e(0.0, False, "b"), rel=1e-6)
+    assert l_e(0.03, True, "c") != pytest.approx(l_e(0.0, True, "d"), rel=1e-3)
