@@ -150,19 +150,23 @@ class TrainConfig(BaseModel):
         "(docs/benchmarks.md, session 36). So it is no default; it may help a blurred recording",
     )
     event_threshold_sigma: float = Field(
-        0.0,
+        0.03,
         ge=0,
         le=0.3,
-        description="the spread of the pixels' contrast thresholds (log units, one std per "
-        "pixel and polarity; v2e's and this simulator's 0.03; 0 = off, every sample weighs "
-        "the same): L_e weighs a (pair, pixel) sample by 1 / (1 + 2 sigma^2 n_on n_off / "
-        "theta^2), normalised to a mean of 1 over the batch, n_on and n_off its ON and OFF "
-        "events (the dataset's inter/event_total and inter/counts). A pixel swung up and down "
-        "between two frames gathers a net count that drifts from its net change by sigma x "
-        "(n_on - n_off) in the thresholds' mismatch; beyond what a change of the same net "
-        "count would carry, that adds a variance 2 sigma^2 n_on n_off beside about one "
-        "threshold's worth (theta^2) in every sample, so this is the inverse-variance weight. "
-        "A pixel whose events all go one way keeps weight 1",
+        description="the spread of the pixels' contrast thresholds (log units, one std per pixel "
+        "and polarity; v2e's and this simulator's 0.03): L_e weighs a (pair, pixel) sample by 1 / "
+        "(1 + 2 sigma^2 n_on n_off / theta^2), normalised to a mean of 1 over the batch, n_on and "
+        "n_off its ON and OFF events (the dataset's inter/event_total and inter/counts). A pixel "
+        "swung up and down between two frames gathers a net count that drifts from its net change "
+        "by sigma x (n_on - n_off) in the thresholds' mismatch; beyond what a change of the same "
+        "net count would carry, that adds a variance 2 sigma^2 n_on n_off beside about one "
+        "threshold's worth (theta^2) in every sample, so this is the inverse-variance weight. A "
+        "pixel whose events all go one way keeps weight 1. Measured, 346x260, COLMAP poses, 2000 "
+        "steps, novel views, the same dataset, 0 -> 0.03, HDR PSNR: the default recording 30.67 "
+        "-> 31.15, desk under-exposed 28.07 -> 28.39, studio 28.22 -> 28.58, desk blur 29.92 -> "
+        "30.85, held-out gallery blur 26.24 -> 27.69; SSIM, LPIPS and LDR better or level in all "
+        "five (docs/benchmarks.md, session 40). Set it to a sensor's own spread where that is "
+        "known; 0 weighs every sample alike",
     )
     event_warmup: tuple[int, int] = Field(
         (300, 600),

@@ -258,6 +258,7 @@ class Pipeline:
         a = STAGES.index(from_stage) if from_stage else 0
         b = STAGES.index(until) if until else len(STAGES) - 1
         from evhdr.model import MODEL_FORMAT  # a stage trained by another format is redone
+        from reconstruct.dataset import FORMAT_VERSION as DATASET_FORMAT  # likewise sliced
 
         c = self.cfg
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -280,7 +281,7 @@ class Pipeline:
             if c.calibration.camera and c.calibration.camera.exists()
             else None,
         )
-        keys["slice"] = _key("slice", keys["poses"], c.slice.model_dump())
+        keys["slice"] = _key("slice", keys["poses"], c.slice.model_dump(), DATASET_FORMAT)
         keys["train"] = _key("train", keys["slice"], c.train.model_dump(), MODEL_FORMAT)
         keys["export"] = _key("export", keys["train"], c.export.model_dump())
         keys["evaluate"] = _key("evaluate", keys["train"], keys["record"], c.evaluate.model_dump())

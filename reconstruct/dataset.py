@@ -21,7 +21,10 @@ from reconstruct.config import SliceConfig
 from reconstruct.filters import background_activity_filter, hot_pixel_mask, refractory_filter
 from reconstruct.slicing import consecutive_counts, exposure_blur, last_events, pair_counts
 
-FORMAT_VERSION = 1
+# The layout's revision, raised when training comes to read a field by default (2:
+# inter/event_total, for TrainConfig.event_threshold_sigma); `evhdr run` slices again a stage
+# written under another.
+FORMAT_VERSION = 2
 
 
 @dataclass

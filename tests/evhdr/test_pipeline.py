@@ -237,3 +237,23 @@ def test_a_bad_pipeline_file_is_one_sentence_and_runs_nothing(tmp_path, text, me
     # a setting the record stage checks is found inside it: at most its .partial folder is left
     stages = [d for d in (tmp_path / "runs").glob("*/*") if d.is_dir() and d.name[0] != "."]
     assert stages == []
+
+
+def test_a_dataset_of_another_format_is_sliced_again(tiny_pipeline, tmp_path, monkeypatch):
+    # a run folder sliced by an evhdr whose dataset lacked a field that training now reads by
+    # default (inter/event_total for event_threshold_sigma) must not be skipped into a refusal
+    import shutil
+
+    import reconstruct.dataset
+
+    folder, path, _ = tiny_pipeline
+    shutil.copytree(folder / "runs", tmp_path / "runs")
+    copy = tmp_path / "pipeline.yaml"
+    copy.write_text(path.read_text())
+    cfg = load_pipeline(copy)
+    assert all(r.skipped for r in Pipeline(cfg, progress=False).run(until="slice").values())
+    monkeypatch.setattr(
+        reconstruct.dataset, "FORMAT_VERSION", reconstruct.dataset.FORMAT_VERSION + 1
+    )
+    res = Pipeline(cfg, progress=False).run(until="slice")
+    assert res["record"].skipped and res["poses"].skipped and not res["slice"].skipped

@@ -43,7 +43,9 @@ def test_hdr_psnr_rises_above_floor(full_run, tiny_dataset):
     s = fit_scale(pred, gt)
     psnr = np.mean([hdr_metrics(p, g, scale=s)["hdr_psnr"] for p, g in zip(pred, gt, strict=True)])
     print(f"tiny run HDR PSNR (scale-fitted): {psnr:.2f} dB after {t.step} steps")
-    assert psnr > 18.0
+    # 240 steps at 64 x 48 (session 40, seeds 0 / 1): 18.09 / 18.00 with L_e's swing weight
+    # off, 17.85 / 17.92 with it (the default); 11.75 after 20 steps
+    assert psnr > 17.5
 
 
 def test_event_loss_helps_the_over_exposed_region(full_run, frames_only_run, tiny_dataset):
@@ -524,7 +526,16 @@ def test_a_run_shorter_than_its_schedule_is_warned(tiny_dataset, tmp_path, capsy
     assert "warning" not in capsys.readouterr().out
 
 
-def test_the_polarity_offset_refuses_a_dataset_without_last_polarity(tiny_dataset, tmp_path):
+@pytest.mark.parametrize(
+    "field, setting, value",
+    [
+        ("last_polarity", "event_polarity_offset", 0.25),
+        ("event_total", "event_threshold_sigma", 0.03),
+    ],
+)
+def test_a_setting_refuses_a_dataset_without_its_field(
+    tiny_dataset, tmp_path, field, setting, value
+):
     import shutil
 
     import h5py
@@ -534,10 +545,11 @@ def test_the_polarity_offset_refuses_a_dataset_without_last_polarity(tiny_datase
     old = tmp_path / "old.h5"
     shutil.copy(tiny_dataset["path"], old)
     with h5py.File(old, "a") as f:
-        del f["inter/last_polarity"]
-    Trainer(old, tmp_path / "plain", tiny_config(event_polarity_offset=0.0))  # needs none
-    with pytest.raises(EvhdrError, match="no inter/last_polarity.*slice it again"):
-        Trainer(old, tmp_path / "offset", tiny_config(event_polarity_offset=0.25))
+        del f[f"inter/{field}"]
+    plain = {"event_polarity_offset": 0.0, "event_threshold_sigma": 0.0}
+    Trainer(old, tmp_path / "plain", tiny_config(**plain))  # needs neither
+    with pytest.raises(EvhdrError, match=f"no inter/{field}.*slice it again"):
+        Trainer(old, tmp_path / "on", tiny_config(**{**plain, setting: value}))
 
 
 def test_swing_weights_spare_one_way_changes_and_discount_swings():
@@ -566,22 +578,6 @@ def test_the_batch_carries_each_samples_event_total(tiny_dataset):
     g = torch.Generator().manual_seed(0)
     b = sample_batch(data, torch.arange(n_pairs), pixels, pixels[:0], 300, 0.0, g, False)
     assert torch.equal(b.event_total, b.counts + 100)  # the same pair's, at the same pixel
-
-
-def test_the_threshold_spread_refuses_a_dataset_without_event_totals(tiny_dataset, tmp_path):
-    import shutil
-
-    import h5py
-
-    from evhdr.train import Trainer
-
-    old = tmp_path / "old.h5"
-    shutil.copy(tiny_dataset["path"], old)
-    with h5py.File(old, "a") as f:
-        del f["inter/event_total"]
-    Trainer(old, tmp_path / "plain", tiny_config(event_threshold_sigma=0.0))  # needs none
-    with pytest.raises(EvhdrError, match="no inter/event_total.*slice it again"):
-        Trainer(old, tmp_path / "spread", tiny_config(event_threshold_sigma=0.03))
 
 
 def test_the_threshold_spread_weighs_l_e_only_where_pixels_swung(tiny_dataset, tmp_path):
