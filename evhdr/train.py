@@ -300,23 +300,19 @@ class Trainer:
         self.w_event = cfg.w_event
         if cfg.event_follows_level and cfg.w_frame > 0:  # events only: no frames to balance
             self.w_event *= level_factor(level, cfg.event_full_level)
-        if cfg.event_polarity_offset > 0 and self.data.last_polarity is None:
-            raise EvhdrError(
-                f"{dataset}: has no inter/last_polarity (sliced by an older evhdr); slice it "
-                "again with `evhdr slice`, or train with event_polarity_offset 0."
-            )
-        if cfg.event_threshold_sigma > 0 and self.data.event_total is None:
-            raise EvhdrError(
-                f"{dataset}: has no inter/event_total (sliced by an older evhdr); slice it "
-                "again with `evhdr slice`, or train with event_threshold_sigma 0."
-            )
+        needs = (  # a setting, the dataset field it reads (older files lack it), how to do without
+            (cfg.event_polarity_offset > 0, "last_polarity", "with event_polarity_offset 0"),
+            (cfg.event_threshold_sigma > 0, "event_total", "with event_threshold_sigma 0"),
+            (cfg.event_anchor, "event_age_us", "without event_anchor"),
+        )
+        for on, field, without in needs:
+            if on and getattr(self.data, field) is None:
+                raise EvhdrError(
+                    f"{dataset}: has no inter/{field} (sliced by an older evhdr); slice it "
+                    f"again with `evhdr slice`, or train {without}."
+                )
         self.anchors = None  # TrainConfig.event_anchor: the training frames' poses
         if cfg.event_anchor:
-            if self.data.event_age_us is None:
-                raise EvhdrError(
-                    f"{dataset}: has no inter/event_age_us (sliced by an older evhdr); "
-                    "slice it again with `evhdr slice`, or train without event_anchor."
-                )
             ids = sorted(train, key=lambda i: int(self.data.timestamps_us[i]))
             self.anchors = PoseSet(
                 self.data.timestamps_us[ids].astype("int64"),
