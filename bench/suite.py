@@ -129,13 +129,18 @@ PAPER = {  # EvHDR-NeRF's Tables 1 and 2 (PSNR, SSIM, LPIPS), on the paper's own
 }
 
 
-def record(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
-    """35 frames of a simulated recording, sliced with the simulator's poses -> (dataset, gt)."""
+def suite_config(w: int, h: int, **sim) -> SimConfig:
+    """The simulator's settings of a suite recording: ``sim``, just long enough for 35 frames."""
     cfg = SimConfig(width=w, height=h, **sim)
     p = cfg.resolved()
     longest = p["exposure_us"] * max(cfg.alternate_exposure, 1.0)
     period = 1e6 / cfg.fps
-    cfg = cfg.model_copy(update={"duration_s": (2000 + 34 * period + longest) / 1e6})
+    return cfg.model_copy(update={"duration_s": (2000 + 34 * period + longest) / 1e6})
+
+
+def record(folder: Path, w: int, h: int, **sim) -> tuple[Path, Path]:
+    """35 frames of a simulated recording, sliced with the simulator's poses -> (dataset, gt)."""
+    cfg = suite_config(w, h, **sim)
     folder.mkdir(parents=True, exist_ok=True)
     _, gt = record_simulation(cfg, folder / "rec.aedat4")
     build_dataset(

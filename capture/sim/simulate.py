@@ -58,6 +58,22 @@ def make_camera(cfg: SimConfig) -> Camera:
     return Camera(cfg.width, cfg.height, fx, fx, cfg.width / 2, cfg.height / 2, *cfg.distortion)
 
 
+def make_trajectory(cfg: SimConfig, scene: Scene):
+    """The camera's path of a recording: the scene's own (a calibration board's) or a handheld
+    one with the preset's speed and shake. ``pose(t_s)`` gives camera-to-world (OpenCV axes)."""
+    if scene.trajectory is not None:
+        return scene.trajectory(cfg.duration_s, cfg.seed)
+    p = cfg.resolved()
+    return HandheldTrajectory(
+        np.asarray(scene.camera_centre),
+        np.asarray(scene.look_at),
+        cfg.duration_s,
+        speed=p["speed"],
+        shake_rad=p["shake_rad"],
+        seed=cfg.seed,
+    )
+
+
 class Renderer:
     """Renders the scene's radiance seen by the simulated camera at any time."""
 
@@ -87,17 +103,7 @@ def simulate(cfg: SimConfig) -> Simulation:
     rng = np.random.default_rng(cfg.seed)
     scene = _scene(cfg)
     cam = make_camera(cfg)
-    if scene.trajectory is not None:
-        traj = scene.trajectory(cfg.duration_s, cfg.seed)
-    else:
-        traj = HandheldTrajectory(
-            np.asarray(scene.camera_centre),
-            np.asarray(scene.look_at),
-            cfg.duration_s,
-            speed=p["speed"],
-            shake_rad=p["shake_rad"],
-            seed=cfg.seed,
-        )
+    traj = make_trajectory(cfg, scene)
     render = Renderer(scene, cam, traj)
     chan = channel_map(cam.width, cam.height, "RGGB")
     rows, cols = np.indices(chan.shape)
