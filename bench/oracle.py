@@ -1,0 +1,161 @@
+"""What limits a recording: ours trained on it as sliced, and on copies of its dataset in which
+one reading of the events is replaced by the simulator's truth.
+
+The suite's recording of ``--scene`` and ``--preset`` (35 frames, the simulator's poses;
+``--sim KEY=VALUE`` changes one simulator setting, e.g. ``--sim speed=1.0``) is sliced once.
+Then, for each ``--oracle`` mode, ours is trained on its dataset (``bench/suite.train_eval``:
+the full size's schedule, ``--steps`` steps, seed 0) and evaluated on the novel views:
+
+- ``none``: the dataset as sliced;
+- ``eexp``: ``intra/eexp``, the blur term of the paper's Eq. 7, replaced by each pixel's true
+  blur factor on its own channel, the mean over the exposure of R(t) / R(s) at the pixel
+  centre (``BLUR_RENDERS`` renders; what one E_exp per pixel can say at best);
+- ``counts``: ``inter/counts`` replaced by round(d / theta), d the true change of the pixel's
+  own log intensity between the pair's exposure starts (within half a threshold of the
+  truth), with L_e's swing weight off (``event_threshold_sigma`` 0: every sample alike).
+
+Each mode prints HDR PSNR (after the global scale), SSIM, LDR PSNR, the CRF error, and where
+the HDR error sits: the median ln(pred / gt) by level band (``evhdr.metrics.error_by_level``;
++ in the dark bands and - in the bright ones is a compressed log contrast). ``eexp`` also
+prints the RMS log error of the sliced blur term against the truth on the pixels it moves
+(abs(ln B) > 0.05), ``counts`` that of theta x count against d.
+
+    .venv/bin/python bench/oracle.py --scene studio --preset blur [--sim KEY=VALUE ...]
+                                     [--size 346x260] [--steps 3000] [--oracle none,eexp,counts]
+
+Ends with: RESULT nv_psnr_<mode>=... for each mode"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import suite  # noqa: E402  (bench/suite.py: a script beside this one)
+
+from capture.exr import read_exr  # noqa: E402
+from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
+from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
+from evhdr.evaluate import evaluate  # noqa: E402
+from evhdr.export import load_run  # noqa: E402
+
+MODES = ("none", "eexp", "counts")
+BLUR_RENDERS = 24  # renders over one exposure for the true blur factor
+
+
+def own_channel(rgb: np.ndarray, chan: np.ndarray) -> np.ndarray:
+    """H x W x 3 -> H x W: each pixel's own Bayer channel (chan H x W, 0 R, 1 G, 2 B)."""
+    return np.take_along_axis(rgb, chan[..., None], -1)[..., 0]
+
+
+def true_blur(cfg, ds: Path) -> np.ndarray:
+    """[N, H, W] the true blur factor of each dataset frame's pixels on their own channel."""
+    scene = _scene(cfg)
+    render = Renderer(scene, make_camera(cfg), make_trajectory(cfg, scene))
+    with h5py.File(ds, "r") as f:
+        starts = f["frames/timestamp_us"][:]
+        exposures = f["frames/exposure_us"][:]
+        chan = f["pixels/channel"][:].astype(np.int64)
+    out = []
+    for s, e in zip(starts, exposures, strict=True):
+        t0, dt = (int(s) - cfg.start_us) * 1e-6, int(e) * 1e-6
+        r0 = own_channel(render(t0).astype(np.float64), chan) + LOG_EPS
+        subs = [
+            own_channel(render(t0 + (k + 0.5) * dt / BLUR_RENDERS).astype(np.float64), chan)
+            for k in range(BLUR_RENDERS)
+        ]
+        out.append((np.mean(subs, 0) + LOG_EPS) / r0)
+    return np.stack(out)
+
+
+def replace_eexp(cfg, ds: Path, out: Path) -> str:
+    truth = true_blur(cfg, ds)
+    shutil.copy(ds, out)
+    with h5py.File(out, "r+") as f:
+        sliced = f["intra/eexp"][:]
+        moved = np.abs(np.log(truth)) > 0.05
+        rms = np.sqrt(np.mean((np.log(sliced) - np.log(truth))[moved] ** 2))
+        f["intra/eexp"][...] = truth.astype(sliced.dtype)
+    return f"sliced E_exp against the truth: RMS {rms:.4f} (ln units, {moved.mean():.1%} of pixels)"
+
+
+def replace_counts(gt: Path, ds: Path, out: Path) -> str:
+    shutil.copy(ds, out)
+    with h5py.File(out, "r+") as f:
+        chan = f["pixels/channel"][:].astype(np.int64)
+        theta = float(f.attrs["theta"])
+        logs = np.stack(
+            [
+                log_intensity(own_channel(read_exr(gt / "hdr" / f"{int(t)}.exr"), chan))
+                for t in f["frames/timestamp_us"][:]
+            ]
+        )
+        pairs, counts = f["inter/pairs"][:], f["inter/counts"][:]
+        d = logs[pairs[:, 1]] - logs[pairs[:, 0]]
+        rms = np.sqrt(np.mean((theta * counts - d) ** 2))
+        f["inter/counts"][...] = np.round(d / theta).astype(counts.dtype)
+    return f"theta x count against the true change: RMS {rms:.4f} (ln units)"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scene", default="studio")
+    ap.add_argument("--preset", default="blur", choices=suite.DATASETS)
+    ap.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--size", default="346x260", help="WIDTHxHEIGHT")
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--oracle", default=",".join(MODES), help=f"a subset of {','.join(MODES)}")
+    args = ap.parse_args()
+    modes = [m.strip() for m in args.oracle.split(",") if m.strip()]
+    if not modes or any(m not in MODES for m in modes):
+        ap.error(f"--oracle: give a subset of {','.join(MODES)} (e.g. --oracle none,eexp).")
+    sim = {}
+    for item in args.sim:
+        key, sep, value = item.partition("=")
+        if not sep:
+            ap.error(f"--sim {item}: give KEY=VALUE, KEY a field of capture.sim.config.SimConfig.")
+        sim[key.strip()] = yaml.safe_load(value)
+    w, h = (int(v) for v in args.size.split("x"))
+    cfg = suite.suite_config(w, h, scene=args.scene, preset=args.preset, **sim)
+    torch.set_num_threads(2)
+    psnr = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        ds, gt = suite.record(Path(tmp) / "rec", w, h, scene=args.scene, preset=args.preset, **sim)
+        for mode in modes:
+            t0 = time.monotonic()
+            data, settings = ds, {}
+            if mode == "eexp":
+                data = Path(tmp) / "eexp.h5"
+                print(replace_eexp(cfg, ds, data), flush=True)
+            elif mode == "counts":
+                data, settings = Path(tmp) / "counts.h5", {"event_threshold_sigma": 0.0}
+                print(replace_counts(gt, ds, data), flush=True)
+            out = Path(tmp) / f"run-{mode}"
+            method = suite.CANDIDATE if settings else "ours"
+            r = suite.train_eval(
+                data, gt, out, (args.steps, None), method, "full", settings=settings
+            )
+            levels = evaluate(load_run(out), gt, "test")["by_level"]
+            psnr[mode] = r["nv_psnr"]
+            print(
+                f"{mode:6s} {r['steps']} steps: HDR PSNR {r['nv_psnr']:.2f} dB, SSIM "
+                f"{r['nv_ssim']:.3f}, LDR {r['ldr_psnr']:.2f} dB, CRF {r['crf_rms']:.4f}, "
+                f"ln(pred/gt) by level "
+                + " ".join(f"{b['log_ratio']:+.2f}" for b in levels)
+                + f" ({time.monotonic() - t0:.0f} s)",
+                flush=True,
+            )
+    print("RESULT " + " ".join(f"nv_psnr_{m}={v:.2f}" for m, v in psnr.items()))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,61 @@
+"""bench/oracle.py's truths: they must be what the simulated sensor saw."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+
+from capture.exr import read_exr
+from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf
+from tests.bench import load
+
+oracle = load("oracle")
+SIM = dict(scene="desk", preset="blur", read_noise=0.0, full_well=1e12, mosaic_frames=False)
+
+
+def test_true_blur_explains_the_blurred_frames(tmp_path):
+    """A noise-free frame is the CRF of the exposure-start radiance times the true blur factor
+    (up to 8-bit rounding and the frame's sub-pixel sampling); without the factor it is not."""
+    w, h = 48, 36
+    ds, gt = oracle.suite.record(tmp_path / "rec", w, h, **SIM)
+    cfg = oracle.suite.suite_config(w, h, **SIM)
+    blur = oracle.true_blur(cfg, ds)
+    with h5py.File(ds, "r") as f:
+        frames = f["frames/rgb"][:].astype(np.float64) / 255.0
+        chan = f["pixels/channel"][:].astype(np.int64)
+        starts, exposures = f["frames/timestamp_us"][:], f["frames/exposure_us"][:]
+    gain = cfg.resolved()["gain"]
+    err_with, err_without = [], []
+    for k in range(0, len(starts), 5):
+        hdr = oracle.own_channel(read_exr(gt / "hdr" / f"{int(starts[k])}.exr"), chan)
+        x = gain * np.asarray(WHITE_BALANCE)[chan] * hdr * exposures[k] * 1e-6 / X_WHITE
+        seen = oracle.own_channel(frames[k], chan)
+        moved = np.abs(np.log(blur[k])) > 0.2
+        err_with.append(np.abs(apply_crf(cfg.crf, x * blur[k]) - seen)[moved])
+        err_without.append(np.abs(apply_crf(cfg.crf, x) - seen)[moved])
+    e_with, e_without = np.concatenate(err_with), np.concatenate(err_without)
+    assert len(e_with) > 500  # the blur preset moves many pixels by more than 20%
+    assert np.median(e_with) < 0.02
+    assert np.median(e_without) > 3 * np.median(e_with)
+
+
+def test_counts_oracle_reads_the_true_change(tmp_path):
+    """The replaced counts give each pair's true log change within half a threshold, where the
+    sliced ones do not."""
+    w, h = 48, 36
+    ds, gt = oracle.suite.record(tmp_path / "rec", w, h, scene="desk", preset="blur")
+    note = oracle.replace_counts(gt, ds, tmp_path / "counts.h5")
+    assert note.startswith("theta x count against the true change")
+    with h5py.File(ds, "r") as f, h5py.File(tmp_path / "counts.h5", "r") as g:
+        sliced, replaced = f["inter/counts"][:], g["inter/counts"][:]
+        pairs, theta = f["inter/pairs"][:], float(f.attrs["theta"])
+        chan = f["pixels/channel"][:].astype(np.int64)
+        ts = f["frames/timestamp_us"][:]
+    i, j = pairs[0]
+    logs = [
+        np.log(oracle.own_channel(read_exr(gt / "hdr" / f"{int(ts[k])}.exr"), chan) + 1e-5)
+        for k in (i, j)
+    ]
+    d = logs[1] - logs[0]
+    assert np.abs(theta * replaced[0] - d).max() <= theta / 2 + 1e-4
+    assert np.abs(theta * sliced[0] - d).max() > theta / 2
