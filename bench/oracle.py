@@ -38,6 +38,7 @@ import h5py
 import numpy as np
 import torch
 import yaml
+from pydantic import ValidationError
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import suite  # noqa: E402  (bench/suite.py: a script beside this one)
@@ -123,9 +124,25 @@ def main() -> None:
         key, sep, value = item.partition("=")
         if not sep:
             ap.error(f"--sim {item}: give KEY=VALUE, KEY a field of capture.sim.config.SimConfig.")
+        if key.strip() in ("scene", "preset", "width", "height", "duration_s"):
+            ap.error(
+                f"--sim {item}: give it with --scene, --preset or --size (the suite sets "
+                "duration_s)."
+            )
         sim[key.strip()] = yaml.safe_load(value)
-    w, h = (int(v) for v in args.size.split("x"))
-    cfg = suite.suite_config(w, h, scene=args.scene, preset=args.preset, **sim)
+    try:
+        w, h = (int(v) for v in args.size.lower().split("x"))
+    except ValueError:
+        ap.error(f"--size {args.size}: give WIDTHxHEIGHT in pixels (e.g. --size 346x260).")
+    try:
+        cfg = suite.suite_config(w, h, scene=args.scene, preset=args.preset, **sim)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(v) for v in err["loc"]) or "the settings"
+        ap.error(
+            f"--sim / --scene / --size: {where}: {err['msg']}; see capture/sim/config.py "
+            "(SimConfig) for the simulator's settings."
+        )
     torch.set_num_threads(2)
     psnr = {}
     with tempfile.TemporaryDirectory() as tmp:
