@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import sys
+
 import h5py
 import numpy as np
+import pytest
 
 from capture.exr import read_exr
 from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf
@@ -59,3 +62,28 @@ def test_counts_oracle_reads_the_true_change(tmp_path):
     d = logs[1] - logs[0]
     assert np.abs(theta * replaced[0] - d).max() <= theta / 2 + 1e-4
     assert np.abs(theta * sliced[0] - d).max() > theta / 2
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["--oracle", "x"], "--oracle: give a subset of none,eexp,counts"),
+        (["--size", "12"], "--size 12: give WIDTHxHEIGHT in pixels"),
+        (["--sim", "speed"], "--sim speed: give KEY=VALUE"),
+        (["--sim", "preset=blur"], "--sim preset=blur: give it with --scene, --preset or --size"),
+        (["--sim", "speed=-1"], "speed: Input should be greater than 0"),
+        (["--sim", "bogus=1"], "bogus: Extra inputs are not permitted"),
+        (["--scene", "nowhere"], "no built-in scene 'nowhere'"),
+    ],
+)
+def test_bad_options_get_one_sentence(monkeypatch, capsys, argv, says):
+    """Each bad option stops the script before it records anything, with one line naming it."""
+    monkeypatch.setattr(sys, "argv", ["oracle.py", *argv])
+    monkeypatch.setattr(oracle.suite, "record", lambda *a, **k: pytest.fail("it recorded"))
+    with pytest.raises(SystemExit) as exc:
+        oracle.main()
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("oracle.py: error: ") and says in last
