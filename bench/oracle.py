@@ -46,8 +46,6 @@ import suite  # noqa: E402  (bench/suite.py: a script beside this one)
 from capture.exr import read_exr  # noqa: E402
 from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
 from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
-from evhdr.evaluate import evaluate  # noqa: E402
-from evhdr.export import load_run  # noqa: E402
 
 MODES = ("none", "eexp", "counts")
 BLUR_RENDERS = 24  # renders over one exposure for the true blur factor
@@ -159,9 +157,9 @@ def main() -> None:
             out = Path(tmp) / f"run-{mode}"
             method = suite.CANDIDATE if settings else "ours"
             r = suite.train_eval(
-                data, gt, out, (args.steps, None), method, "full", settings=settings
+                data, gt, out, (args.steps, None), method, "full", settings=settings, by_level=True
             )
-            levels = evaluate(load_run(out), gt, "test")["by_level"]
+            levels = r["nv_by_level"]
             psnr[mode] = r["nv_psnr"]
             print(
                 f"{mode:6s} {r['steps']} steps: HDR PSNR {r['nv_psnr']:.2f} dB, SSIM "

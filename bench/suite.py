@@ -188,9 +188,12 @@ def train_eval(
     size: str = "quick",
     seed: int = 0,
     settings: dict | None = None,
+    by_level: bool = False,
 ) -> dict:
     """Train ``method`` (``CANDIDATE``: ours with ``settings``) for ``budget`` = (steps,
-    minutes), whichever runs out first (None: no limit of that kind), and evaluate it."""
+    minutes), whichever runs out first (None: no limit of that kind), and evaluate it. With
+    ``by_level``, the row also holds ``nv_by_level``: where the novel views' HDR error sits
+    (``evhdr.metrics.error_by_level``)."""
     given = (settings or {}) if method == CANDIDATE else METHODS[method][1]
     kw = {**SCHEDULE[size], **given}
     steps, minutes = budget
@@ -209,6 +212,8 @@ def train_eval(
         res[f"{tag}_ssim"], res[f"{tag}_lpips"] = m["hdr_ssim"], m["hdr_lpips"]
         res[f"{tag}_above_max"] = r["above_max"]["share"]  # what the protocol's clip hides
         if tag == "nv":
+            if by_level:
+                res["nv_by_level"] = r["by_level"]
             no_crf = cfg.w_frame == 0  # events only: the CRF was never trained
             res["ldr_psnr"] = "n/a" if no_crf else m.get("ldr_psnr", "n/a")
             res["crf_rms"] = "n/a" if no_crf else m.get("crf_rms", "n/a")
