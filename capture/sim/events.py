@@ -3,8 +3,11 @@
 Each pixel fires on the log of its own RGGB channel. Between two renders the log intensity is
 taken as linear in time, so crossing times are interpolated inside the render interval. Every
 pixel has its own positive and negative contrast threshold, drawn once around theta. A pixel is
-refractory for ``refractory_us`` after an event: an event that follows the pixel's previous
-crossing sooner than that is dropped (its reference level still moves, as on the sensor).
+refractory for ``refractory_us`` after each event it sends (the sensor holds the pixel in reset
+for that time): a crossing sooner than that after the pixel's last sent event is dropped, and
+its reference level still moves, as on the sensor. (Until session 44 the window ran from the
+previous crossing, sent or dropped, so a steady ramp with crossings closer than the period sent
+one event and then none; no sensor does that.)
 Background-activity noise adds Poisson events of random polarity, and hot pixels fire on their
 own at a high rate, one pixel or two adjacent ones at each site."""
 
@@ -85,20 +88,28 @@ class EventGenerator:
             ev["x"] = rep % self.w
             ev["y"] = rep // self.w
             ev["p"] = sign
-            self._chunks.append(self._refractory(ev, rep, times))
+            self._chunks.append(ev[self._refractory(pix, counts, times)])
             self.ref[pix] += sign * counts * c[pix]
         self.t = t_us
         self.log = log.copy()
 
-    def _refractory(self, ev: np.ndarray, rep: np.ndarray, times: np.ndarray) -> np.ndarray:
-        prev = np.empty_like(times)
-        prev[0] = self.last[rep[0]]
-        same = rep[1:] == rep[:-1]
-        prev[1:] = np.where(same, times[:-1], self.last[rep[1:]])
-        keep = times - prev >= self.refractory
-        last_idx = np.r_[np.nonzero(~same)[0], len(rep) - 1]
-        self.last[rep[last_idx]] = times[last_idx]
-        return ev[keep]
+    def _refractory(self, pix: np.ndarray, counts: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Which crossings the pixels send: pix [P] with counts [P] crossings each, their times
+        [sum(counts)] in microseconds grouped by pixel and increasing within a group -> bool mask.
+        A crossing is sent when it comes ``refractory`` or more after the pixel's last sent
+        event; the loop runs over a group's k-th crossing (a few per render step), vectorised
+        over the pixels."""
+        keep = np.zeros(len(times), bool)
+        start = np.cumsum(counts) - counts
+        last = self.last[pix].copy()
+        for k in range(int(counts.max(initial=0))):
+            g = np.nonzero(counts > k)[0]
+            rows = start[g] + k
+            sent = times[rows] - last[g] >= self.refractory
+            keep[rows] = sent
+            last[g] = np.where(sent, times[rows], last[g])
+        self.last[pix] = last
+        return keep
 
     def events(self) -> np.ndarray:
         """All events so far, sorted by time."""

@@ -9,7 +9,7 @@ from capture.errors import first_validation_error
 from capture.exr import read_exr
 from capture.recording import channel_map
 from capture.sim.config import SimConfig
-from capture.sim.events import LOG_EPS
+from capture.sim.events import LOG_EPS, EventGenerator
 from capture.sim.scene import BUILT_IN, HELD_OUT, SCENES
 from capture.sim.simulate import simulate
 from capture.sim.trajectory import opengl_to_opencv
@@ -81,6 +81,24 @@ def test_ground_truth_folder_format(small_sim):
     assert crf.shape[1] == 4 and np.all(np.diff(crf[:, 1:], axis=0) >= 0)
     meta = json.loads((gt / "meta.json").read_text())
     assert meta["seed"] == 3 and meta["settings"]["width"] == 96
+
+
+@pytest.mark.parametrize("step_us", [20.0, 1000.0])
+def test_refractory_period_runs_from_the_last_sent_event(step_us):
+    """A steady ramp crosses a threshold every 60 us; with a 100 us refractory period the pixel
+    sends every other crossing, 120 us apart, for as long as the ramp lasts, whether the
+    crossings fall in one render step or across several. (A window chained from the previous
+    crossing, sent or not, sends the first event and then none.)"""
+    rng = np.random.default_rng(0)
+    gen = EventGenerator(np.zeros((1, 1)), 0.0, rng, theta=0.3, theta_sigma=0.0)
+    for t in np.arange(step_us, 6000.0 + step_us / 2, step_us):
+        gen.step(t, np.full((1, 1), 0.3 * t / 60.0))
+    ev = gen.events()
+    gaps = np.diff(ev["t"])
+    print(f"{len(ev)} events of 100 crossings, first gaps {gaps[:4].tolist()} us")
+    assert len(ev) == 50
+    assert (ev["p"] == 1).all()
+    np.testing.assert_allclose(gaps, 120, atol=1)
 
 
 def test_blur_preset_frames_are_blurred():
