@@ -58,7 +58,9 @@ class SimConfig(BaseModel):
     )
     theta: float = Field(0.3, gt=0, description="mean contrast threshold (log units)")
     theta_sigma: float = Field(0.03, ge=0, description="per-pixel threshold spread (log units)")
-    refractory_us: float = Field(100.0, ge=0, description="refractory period, microseconds")
+    refractory_us: float = Field(
+        100.0, ge=0, description="how long a pixel is blind after each event it sends, microseconds"
+    )
     noise_rate_hz: float = Field(0.1, ge=0, description="background activity per pixel, Hz")
     hot_pixel_sites: int = Field(
         0,
