@@ -43,6 +43,7 @@ from pydantic import ValidationError
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import suite  # noqa: E402  (bench/suite.py: a script beside this one)
 
+from capture.errors import first_validation_error  # noqa: E402
 from capture.exr import read_exr  # noqa: E402
 from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
 from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
@@ -135,11 +136,9 @@ def main() -> None:
     try:
         cfg = suite.suite_config(w, h, scene=args.scene, preset=args.preset, **sim)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        where = ".".join(str(v) for v in err["loc"]) or "the settings"
         ap.error(
-            f"--sim / --scene / --size: {where}: {err['msg']}; see capture/sim/config.py "
-            "(SimConfig) for the simulator's settings."
+            f"--sim / --scene / --size: {first_validation_error(exc)}; see "
+            "capture/sim/config.py (SimConfig) for the simulator's settings."
         )
     torch.set_num_threads(2)
     psnr = {}
