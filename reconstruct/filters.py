@@ -10,7 +10,10 @@ from scipy.ndimage import maximum_filter
 
 def refractory_filter(events: np.ndarray, width: int, refractory_us: int) -> np.ndarray:
     """Drop events that follow the previous event at the same pixel by less than
-    ``refractory_us`` (vectorised: sort by pixel, difference the times)."""
+    ``refractory_us`` (vectorised: sort by pixel, difference the times). The previous event
+    counts whether it was kept or dropped, as in dv-processing's ``RefractoryPeriodFilter``
+    (its C++ ``retain`` refreshes the pixel's time on every event; the Python binding does not
+    expose it): a pixel that fires faster than the period keeps only its first event."""
     if len(events) < 2 or refractory_us <= 0:
         return events
     pix = events["y"].astype(np.int64) * width + events["x"]

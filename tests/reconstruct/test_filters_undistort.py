@@ -17,6 +17,16 @@ def test_refractory_filter_per_pixel():
     assert kept["t"].tolist() == [0, 60, 200, 210]  # 50 follows 0 too soon; 210 is 150 after 60
 
 
+def test_refractory_filter_window_runs_from_the_previous_event_kept_or_not():
+    # dv-processing's rule: every event refreshes the pixel's time, so a pixel firing every
+    # 60 us under a 100 us period keeps its first event only (a window from the last kept
+    # event would also keep 120)
+    ev = np.zeros(4, EVENT_DTYPE)
+    ev["t"] = [0, 60, 120, 180]
+    ev["p"] = 1
+    assert refractory_filter(ev, 1, 100)["t"].tolist() == [0]
+
+
 def test_hot_pixel_mask_finds_the_outlier():
     rng = np.random.default_rng(0)
     n = 20000
