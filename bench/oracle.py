@@ -12,7 +12,14 @@ the full size's schedule, ``--steps`` steps, seed 0) and evaluated on the novel 
   centre (``BLUR_RENDERS`` renders; what one E_exp per pixel can say at best);
 - ``counts``: ``inter/counts`` replaced by round(d / theta), d the true change of the pixel's
   own log intensity between the pair's exposure starts (within half a threshold of the
-  truth), with L_e's swing weight off (``event_threshold_sigma`` 0: every sample alike).
+  truth), with L_e's swing weight off (``event_threshold_sigma`` 0: every sample alike);
+- ``frames``: ``frames/rgb`` replaced by what a perfect sensor would give at the recording's
+  exposures: the ground truth's radiance at the exposure start (``hdr/*.exr``) through the
+  simulator's gain, white balance and CRF, 8-bit, with no blur, noise or mosaic, and
+  ``intra/eexp`` set to 1;
+- ``ideal``: ``frames`` and ``counts`` together. What this field and budget reach on the
+  recording's views and exposures with nothing left to read better: a ceiling for ours (and
+  so for its lead over a baseline) that no better reading of this recording can pass.
 
 Each mode prints HDR PSNR (after the global scale), SSIM, LDR PSNR, the CRF error, and where
 the HDR error sits: the median ln(pred / gt) by level band (``evhdr.metrics.error_by_level``;
@@ -45,10 +52,11 @@ import suite  # noqa: E402  (bench/suite.py: a script beside this one)
 
 from capture.errors import first_validation_error  # noqa: E402
 from capture.exr import read_exr  # noqa: E402
+from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf  # noqa: E402
 from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
 from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
 
-MODES = ("none", "eexp", "counts")
+MODES = ("none", "eexp", "counts", "frames", "ideal")
 BLUR_RENDERS = 24  # renders over one exposure for the true blur factor
 
 
@@ -106,6 +114,28 @@ def replace_counts(gt: Path, ds: Path, out: Path) -> str:
     return f"theta x count against the true change: RMS {rms:.4f} (ln units)"
 
 
+def replace_frames(cfg, gt: Path, ds: Path, out: Path) -> str:
+    p = cfg.resolved()
+    wb = np.asarray(WHITE_BALANCE, np.float64)
+    if out != ds:
+        shutil.copy(ds, out)
+    with h5py.File(out, "r+") as f:
+        rgb, starts, exposures = (
+            f["frames/rgb"],
+            f["frames/timestamp_us"][:],
+            f["frames/exposure_us"][:],
+        )
+        diff = []
+        for i, (t, e) in enumerate(zip(starts, exposures, strict=True)):
+            hdr = read_exr(gt / "hdr" / f"{int(t)}.exr").astype(np.float64)
+            x = p["gain"] * wb * hdr * (int(e) * 1e-6) / X_WHITE
+            ideal = np.round(apply_crf(cfg.crf, x) * 255).astype(np.uint8)
+            diff.append(np.abs(ideal.astype(np.float64) - rgb[i]).mean())
+            rgb[i] = ideal
+        f["intra/eexp"][...] = 1.0
+    return f"sliced frames against the ideal ones: mean |difference| {np.mean(diff):.2f} of 255"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scene", default="studio")
@@ -153,6 +183,12 @@ def main() -> None:
             elif mode == "counts":
                 data, settings = Path(tmp) / "counts.h5", {"event_threshold_sigma": 0.0}
                 print(replace_counts(gt, ds, data), flush=True)
+            elif mode in ("frames", "ideal"):
+                data = Path(tmp) / f"{mode}.h5"
+                if mode == "ideal":
+                    settings = {"event_threshold_sigma": 0.0}
+                    print(replace_counts(gt, ds, data), flush=True)
+                print(replace_frames(cfg, gt, data if mode == "ideal" else ds, data), flush=True)
             out = Path(tmp) / f"run-{mode}"
             method = suite.CANDIDATE if settings else "ours"
             r = suite.train_eval(

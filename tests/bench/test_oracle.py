@@ -64,10 +64,31 @@ def test_counts_oracle_reads_the_true_change(tmp_path):
     assert np.abs(theta * sliced[0] - d).max() > theta / 2
 
 
+def test_frames_oracle_is_the_noise_free_exposure_of_the_truth(tmp_path):
+    """The replaced frames are the ground truth's radiance through the gain, white balance and
+    CRF, in the dataset's RGB order: on a noise-free, mosaic-free recording with short
+    exposures each channel's mean sits in the same ratio to the sliced frames' (2% apart here,
+    the pixel-square sampling; within 1% of each other, where a B-G-R order is 16% and a
+    missing white balance 6%), and the blur term is 1 everywhere."""
+    w, h = 48, 36
+    sim = dict(SIM, preset="none")
+    ds, gt = oracle.suite.record(tmp_path / "rec", w, h, **sim)
+    cfg = oracle.suite.suite_config(w, h, **sim)
+    note = oracle.replace_frames(cfg, gt, ds, tmp_path / "frames.h5")
+    assert note.startswith("sliced frames against the ideal ones")
+    with h5py.File(ds, "r") as f, h5py.File(tmp_path / "frames.h5", "r") as g:
+        sliced, ideal = f["frames/rgb"][:].astype(np.float64), g["frames/rgb"][:].astype(float)
+        assert np.all(g["intra/eexp"][:] == 1.0)
+        assert np.array_equal(f["inter/counts"][:], g["inter/counts"][:])
+    ratio = sliced.mean((0, 1, 2)) / ideal.mean((0, 1, 2))
+    assert ratio.max() / ratio.min() < 1.01
+    assert np.all(np.abs(ratio - 1) < 0.05)
+
+
 @pytest.mark.parametrize(
     "argv, says",
     [
-        (["--oracle", "x"], "--oracle: give a subset of none,eexp,counts"),
+        (["--oracle", "x"], "--oracle: give a subset of none,eexp,counts,frames,ideal"),
         (["--size", "12"], "--size 12: give WIDTHxHEIGHT in pixels"),
         (["--sim", "speed"], "--sim speed: give KEY=VALUE"),
         (["--sim", "preset=blur"], "--sim preset=blur: give it with --scene, --preset or --size"),
