@@ -1,5 +1,5 @@
 """What limits a recording: ours trained on it as sliced, and on copies of its dataset in which
-one reading of the events is replaced by the simulator's truth.
+a reading of the events or the frames is replaced by the simulator's truth.
 
 The suite's recording of ``--scene`` and ``--preset`` (35 frames, the simulator's poses;
 ``--sim KEY=VALUE`` changes one simulator setting, e.g. ``--sim speed=1.0``) is sliced once.
@@ -25,10 +25,12 @@ Each mode prints HDR PSNR (after the global scale), SSIM, LDR PSNR, the CRF erro
 the HDR error sits: the median ln(pred / gt) by level band (``evhdr.metrics.error_by_level``;
 + in the dark bands and - in the bright ones is a compressed log contrast). ``eexp`` also
 prints the RMS log error of the sliced blur term against the truth on the pixels it moves
-(abs(ln B) > 0.05), ``counts`` that of theta x count against d.
+(abs(ln B) > 0.05), ``counts`` that of theta x count against d, ``frames`` the mean absolute
+difference of the sliced frames from the ideal ones (of 255); ``ideal`` prints both.
 
     .venv/bin/python bench/oracle.py --scene studio --preset blur [--sim KEY=VALUE ...]
-                                     [--size 346x260] [--steps 3000] [--oracle none,eexp,counts]
+                                     [--size 346x260] [--steps 3000]
+                                     [--oracle none,eexp,counts,frames,ideal]
 
 Ends with: RESULT nv_psnr_<mode>=... for each mode"""
 
