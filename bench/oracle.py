@@ -54,7 +54,7 @@ import suite  # noqa: E402  (bench/suite.py: a script beside this one)
 
 from capture.errors import first_validation_error  # noqa: E402
 from capture.exr import read_exr  # noqa: E402
-from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf  # noqa: E402
+from capture.sim.crf import apply_crf, normalised_exposure  # noqa: E402
 from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
 from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
 
@@ -117,8 +117,7 @@ def replace_counts(gt: Path, ds: Path, out: Path) -> str:
 
 
 def replace_frames(cfg, gt: Path, ds: Path, out: Path) -> str:
-    p = cfg.resolved()
-    wb = np.asarray(WHITE_BALANCE, np.float64)
+    gain = cfg.resolved()["gain"]
     if out != ds:
         shutil.copy(ds, out)
     with h5py.File(out, "r+") as f:
@@ -130,7 +129,7 @@ def replace_frames(cfg, gt: Path, ds: Path, out: Path) -> str:
         diff = []
         for i, (t, e) in enumerate(zip(starts, exposures, strict=True)):
             hdr = read_exr(gt / "hdr" / f"{int(t)}.exr").astype(np.float64)
-            x = p["gain"] * wb * hdr * (int(e) * 1e-6) / X_WHITE
+            x = normalised_exposure(hdr, int(e) * 1e-6, gain)
             ideal = np.round(apply_crf(cfg.crf, x) * 255).astype(np.uint8)
             diff.append(np.abs(ideal.astype(np.float64) - rgb[i]).mean())
             rgb[i] = ideal

@@ -12,6 +12,12 @@ WHITE_BALANCE = (1.0, 0.92, 1.1)  # per-channel (R, G, B) sensitivity
 CRFS = ("gamma2.2", "gamma5", "smooth")
 
 
+def normalised_exposure(radiance: np.ndarray, dt_s: float, gain: float) -> np.ndarray:
+    """Linear radiance H x W x 3 (R, G, B last) over dt_s seconds -> the normalised exposure x
+    of the module docstring, before noise (1 saturates a channel)."""
+    return gain * np.asarray(WHITE_BALANCE, np.float32) * radiance * dt_s / X_WHITE
+
+
 def apply_crf(name: str, x: np.ndarray) -> np.ndarray:
     """Normalised exposure (>= 0) -> LDR value in [0, 1]."""
     x = np.clip(x, 0.0, 1.0)

@@ -22,7 +22,7 @@ from capture.errors import EvhdrError
 from capture.exr import write_exr
 from capture.recording import IMU_DTYPE, Recording, channel_map
 from capture.sim.config import SimConfig
-from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table
+from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table, normalised_exposure
 from capture.sim.events import EventGenerator, background_activity, hot_pixels, log_intensity
 from capture.sim.scene import Scene, build_scene
 from capture.sim.trajectory import HandheldTrajectory
@@ -211,7 +211,7 @@ def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.nd
 
 def _expose(mean_rgb, dt_s, gain, read_noise, cfg: SimConfig, own_channel, rng) -> np.ndarray:
     """Mean radiance H x W x 3 over the exposure -> uint8 BGR frame."""
-    x = gain * np.asarray(WHITE_BALANCE, np.float32) * mean_rgb * dt_s / X_WHITE
+    x = normalised_exposure(mean_rgb, dt_s, gain)
     if cfg.mosaic_frames:
         x = own_channel(x)
     sigma = np.sqrt(np.maximum(x, 0) / cfg.full_well + read_noise**2)
