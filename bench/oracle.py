@@ -13,6 +13,10 @@ the full size's schedule, ``--steps`` steps, seed 0) and evaluated on the novel 
 - ``counts``: ``inter/counts`` replaced by round(d / theta), d the true change of the pixel's
   own log intensity between the pair's exposure starts (within half a threshold of the
   truth), with L_e's swing weight off (``event_threshold_sigma`` 0: every sample alike);
+- ``slope``: the dataset as sliced, but L_e's theta divided by the least-squares slope of
+  theta x count on d (over every pair and valid pixel; d as for ``counts``): the counts'
+  global shortfall taken out and their scatter left, which splits what ``counts`` gains into
+  the bias of the reading and its scatter;
 - ``frames``: ``frames/rgb`` replaced by what a perfect sensor would give at the recording's
   exposures: the ground truth's radiance at the exposure start (``hdr/*.exr``) through the
   simulator's gain, white balance and CRF, 8-bit, with no blur, noise or mosaic, and
@@ -25,12 +29,13 @@ Each mode prints HDR PSNR (after the global scale), SSIM, LDR PSNR, the CRF erro
 the HDR error sits: the median ln(pred / gt) by level band (``evhdr.metrics.error_by_level``;
 + in the dark bands and - in the bright ones is a compressed log contrast). ``eexp`` also
 prints the RMS log error of the sliced blur term against the truth on the pixels it moves
-(abs(ln B) > 0.05), ``counts`` that of theta x count against d, ``frames`` the mean absolute
-difference of the sliced frames from the ideal ones (of 255); ``ideal`` prints both.
+(abs(ln B) > 0.05), ``counts`` that of theta x count against d, ``slope`` the slope and the
+theta it trains with, ``frames`` the mean absolute difference of the sliced frames from the
+ideal ones (of 255); ``ideal`` prints both.
 
     .venv/bin/python bench/oracle.py --scene studio --preset blur [--sim KEY=VALUE ...]
                                      [--size 346x260] [--steps 3000]
-                                     [--oracle none,eexp,counts,frames,ideal]
+                                     [--oracle none,eexp,counts,slope,frames,ideal]
 
 Ends with: RESULT nv_psnr_<mode>=... for each mode"""
 
@@ -58,7 +63,7 @@ from capture.sim.crf import apply_crf, normalised_exposure  # noqa: E402
 from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
 from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
 
-MODES = ("none", "eexp", "counts", "frames", "ideal")
+MODES = ("none", "eexp", "counts", "slope", "frames", "ideal")
 BLUR_RENDERS = 24  # renders over one exposure for the true blur factor
 
 
@@ -98,25 +103,47 @@ def replace_eexp(cfg, ds: Path, out: Path) -> str:
     return f"sliced E_exp against the truth: RMS {rms:.4f} (ln units, {moved.mean():.1%} of pixels)"
 
 
+def true_changes(gt: Path, f: h5py.File) -> np.ndarray:
+    """[P, H, W] d: the true change of each pixel's own log intensity between each pair's
+    exposure starts (from the ground truth's hdr/*.exr), for an open dataset ``f``."""
+    chan = f["pixels/channel"][:].astype(np.int64)
+    logs = np.stack(
+        [
+            log_intensity(own_channel(read_exr(gt / "hdr" / f"{int(t)}.exr"), chan))
+            for t in f["frames/timestamp_us"][:]
+        ]
+    )
+    pairs = f["inter/pairs"][:]
+    return logs[pairs[:, 1]] - logs[pairs[:, 0]]
+
+
 def replace_counts(gt: Path, ds: Path, out: Path) -> str:
+    """Copy ``ds`` to ``out`` with inter/counts = round(d / theta) (``true_changes``)."""
     shutil.copy(ds, out)
     with h5py.File(out, "r+") as f:
-        chan = f["pixels/channel"][:].astype(np.int64)
-        theta = float(f.attrs["theta"])
-        logs = np.stack(
-            [
-                log_intensity(own_channel(read_exr(gt / "hdr" / f"{int(t)}.exr"), chan))
-                for t in f["frames/timestamp_us"][:]
-            ]
-        )
-        pairs, counts = f["inter/pairs"][:], f["inter/counts"][:]
-        d = logs[pairs[:, 1]] - logs[pairs[:, 0]]
+        theta, counts, d = float(f.attrs["theta"]), f["inter/counts"][:], true_changes(gt, f)
         rms = np.sqrt(np.mean((theta * counts - d) ** 2))
         f["inter/counts"][...] = np.round(d / theta).astype(counts.dtype)
     return f"theta x count against the true change: RMS {rms:.4f} (ln units)"
 
 
+def count_slope(gt: Path, ds: Path) -> tuple[float, str]:
+    """The least-squares slope of theta x count on the true change d over every pair and valid
+    pixel -> (slope, a line that reports it)."""
+    with h5py.File(ds, "r") as f:
+        theta, d = float(f.attrs["theta"]), true_changes(gt, f)
+        t = theta * f["inter/counts"][:].astype(np.float64)
+        valid = np.broadcast_to(f["pixels/valid"][:], d.shape)
+    slope = float(np.sum(t[valid] * d[valid]) / np.sum(d[valid] ** 2))
+    return slope, f"theta x count on the true change: slope {slope:.3f}; theta {theta} -> " + (
+        f"{theta / slope:.4f}"
+    )
+
+
 def replace_frames(cfg, gt: Path, ds: Path, out: Path) -> str:
+    """Copy ``ds`` to ``out`` (or change it in place where they are one) with frames/rgb what a
+    perfect sensor gives at each frame's exposure (see ``frames`` in the module's docstring)
+    and intra/eexp 1."""
     gain = cfg.resolved()["gain"]
     if out != ds:
         shutil.copy(ds, out)
@@ -184,6 +211,11 @@ def main() -> None:
             elif mode == "counts":
                 data, settings = Path(tmp) / "counts.h5", {"event_threshold_sigma": 0.0}
                 print(replace_counts(gt, ds, data), flush=True)
+            elif mode == "slope":
+                slope, line = count_slope(gt, ds)
+                print(line, flush=True)
+                with h5py.File(ds, "r") as f:
+                    settings = {"theta": float(f.attrs["theta"]) / slope}
             elif mode in ("frames", "ideal"):
                 data = Path(tmp) / f"{mode}.h5"
                 if mode == "ideal":

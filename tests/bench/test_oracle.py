@@ -64,6 +64,23 @@ def test_counts_oracle_reads_the_true_change(tmp_path):
     assert np.abs(theta * sliced[0] - d).max() > theta / 2
 
 
+def test_count_slope_reads_the_counts_shortfall_against_the_truth(tmp_path):
+    """The true counts (within half a threshold) have a slope of 1 on the true change; counts
+    made 0.8x of it read 0.8; the sliced ones of the blur preset read short of 1."""
+    w, h = 48, 36
+    ds, gt = oracle.suite.record(tmp_path / "rec", w, h, scene="desk", preset="blur")
+    oracle.replace_counts(gt, ds, tmp_path / "counts.h5")
+    true_slope, line = oracle.count_slope(gt, tmp_path / "counts.h5")
+    assert true_slope == pytest.approx(1.0, abs=0.02)
+    assert line.startswith(f"theta x count on the true change: slope {true_slope:.3f}")
+    with h5py.File(tmp_path / "counts.h5", "r+") as f:
+        d = oracle.true_changes(gt, f)
+        theta = float(f.attrs["theta"])
+        f["inter/counts"][...] = np.round(0.8 * d / theta)
+    assert oracle.count_slope(gt, tmp_path / "counts.h5")[0] == pytest.approx(0.8, abs=0.02)
+    assert oracle.count_slope(gt, ds)[0] < 0.97
+
+
 def test_frames_oracle_is_the_noise_free_exposure_of_the_truth(tmp_path):
     """The replaced frames are the ground truth's radiance through the gain, white balance and
     CRF, in the dataset's RGB order: on a noise-free, mosaic-free recording with short
@@ -88,7 +105,7 @@ def test_frames_oracle_is_the_noise_free_exposure_of_the_truth(tmp_path):
 @pytest.mark.parametrize(
     "argv, says",
     [
-        (["--oracle", "x"], "--oracle: give a subset of none,eexp,counts,frames,ideal"),
+        (["--oracle", "x"], "--oracle: give a subset of none,eexp,counts,slope,frames,ideal"),
         (["--size", "12"], "--size 12: give WIDTHxHEIGHT in pixels"),
         (["--sim", "speed"], "--sim speed: give KEY=VALUE"),
         (["--sim", "preset=blur"], "--sim preset=blur: give it with --scene, --preset or --size"),
