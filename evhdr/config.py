@@ -111,7 +111,10 @@ class TrainConfig(BaseModel):
         "0, off -> on: under-exposed 27.36 -> 28.18 (173x130, 1200 steps) and 24.75 -> 26.46 "
         "(346x260, 1900 steps), blur 29.00 -> 30.35 (173x130); but under-exposed studio 27.77 "
         "-> 27.66 and over-exposed desk 27.77 -> 25.29 (173x130): its saturated regions, "
-        "which only the events place, came out brighter still; so it is no default",
+        "which only the events place, came out brighter still; so it is no default. Session 46, "
+        "346x260, 3000 steps, off -> on: blur desk 30.20 -> 33.40, studio 30.47 -> 32.15 (the "
+        "CRF within 0.02 on both), over-exposed desk 31.90 -> 30.76 (docs/benchmarks.md, 'The "
+        "counts' bias or their scatter?'): for a recording under strong camera shake",
     )
     event_anchor: bool = Field(
         False,
