@@ -127,17 +127,16 @@ def replace_counts(gt: Path, ds: Path, out: Path) -> str:
     return f"theta x count against the true change: RMS {rms:.4f} (ln units)"
 
 
-def count_slope(gt: Path, ds: Path) -> tuple[float, str]:
+def count_slope(gt: Path, ds: Path) -> tuple[float, float, str]:
     """The least-squares slope of theta x count on the true change d over every pair and valid
-    pixel -> (slope, a line that reports it)."""
+    pixel -> (slope, the dataset's theta, a line that reports both)."""
     with h5py.File(ds, "r") as f:
         theta, d = float(f.attrs["theta"]), true_changes(gt, f)
         t = theta * f["inter/counts"][:].astype(np.float64)
         valid = np.broadcast_to(f["pixels/valid"][:], d.shape)
     slope = float(np.sum(t[valid] * d[valid]) / np.sum(d[valid] ** 2))
-    return slope, f"theta x count on the true change: slope {slope:.3f}; theta {theta} -> " + (
-        f"{theta / slope:.4f}"
-    )
+    line = f"theta x count on the true change: slope {slope:.3f}; theta {theta} -> "
+    return slope, theta, line + f"{theta / slope:.4f}"
 
 
 def replace_frames(cfg, gt: Path, ds: Path, out: Path) -> str:
@@ -212,10 +211,9 @@ def main() -> None:
                 data, settings = Path(tmp) / "counts.h5", {"event_threshold_sigma": 0.0}
                 print(replace_counts(gt, ds, data), flush=True)
             elif mode == "slope":
-                slope, line = count_slope(gt, ds)
+                slope, theta, line = count_slope(gt, ds)
                 print(line, flush=True)
-                with h5py.File(ds, "r") as f:
-                    settings = {"theta": float(f.attrs["theta"]) / slope}
+                settings = {"theta": theta / slope}
             elif mode in ("frames", "ideal"):
                 data = Path(tmp) / f"{mode}.h5"
                 if mode == "ideal":

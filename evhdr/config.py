@@ -114,7 +114,25 @@ class TrainConfig(BaseModel):
         "which only the events place, came out brighter still; so it is no default. Session 46, "
         "346x260, 3000 steps, off -> on: blur desk 30.20 -> 33.40, studio 30.47 -> 32.15 (the "
         "CRF within 0.02 on both), over-exposed desk 31.90 -> 30.76 (docs/benchmarks.md, 'The "
-        "counts' bias or their scatter?'): for a recording under strong camera shake",
+        "counts' bias or their scatter?'); session 47, studio blur at 10000 steps: 33.00 (the "
+        "default 30.74): for a recording under strong camera shake",
+    )
+    event_reading_learned: bool = Field(
+        False,
+        description="L_e compares theta x count with a learned reading of the rendered change "
+        "(losses.EventReading: g(d) = d - a tanh(d / b), its two numbers trained with the "
+        "field, starting at event_expected's formula) instead of the change itself: how much "
+        "shorter than a change its count reads depends on the recording's motion. Against the "
+        "simulator's truth (173x130, all pairs and pixels), a pair's mean count for a change "
+        "of 0.1-0.25 thresholds: desk over-exposed 0.034 (0.2 x the change), desk blur 0.093 "
+        "(0.55 x); for 3-5 thresholds both 0.32 of a threshold short. The learned numbers "
+        "are in train_summary.json's event_reading. Session 47, 346x260, seed 0, 3000 steps, "
+        "novel-view HDR PSNR, plain -> event_expected -> this: desk over-exposed 31.90 -> "
+        "30.76 -> 31.96, desk blur 30.20 -> 33.40 -> 33.05, studio blur 30.47 -> 32.15 -> "
+        "31.90, desk under-exposed (plain -> this) 29.77 -> 30.87, CRF 0.0250 -> 0.0161 "
+        "(docs/benchmarks.md, 'A learned reading of the counts'). Not yet the default: not "
+        "measured on studio's other recordings, the held-out scene or the pipeline's size. "
+        "Use it or event_expected",
     )
     event_anchor: bool = Field(
         False,
@@ -322,14 +340,25 @@ class TrainConfig(BaseModel):
             )
         return v
 
+    @field_validator("event_reading_learned")
+    @classmethod
+    def _reading(cls, v: bool, info: ValidationInfo) -> bool:
+        if v and info.data.get("event_expected"):
+            raise ValueError(
+                "learns the reading that event_expected fixes (and starts at its formula), so "
+                "use one of the two"
+            )
+        return v
+
     @field_validator("event_polarity_offset")
     @classmethod
     def _polarity(cls, v: float, info: ValidationInfo) -> float:
-        if v > 0 and (info.data.get("event_anchor") or info.data.get("event_expected")):
+        slack = ("event_anchor", "event_expected", "event_reading_learned")
+        if v > 0 and any(info.data.get(k) for k in slack):
             raise ValueError(
                 "corrects the plain count; event_anchor (which reads the count where it is "
-                "exact) and event_expected (which models the slack as unknown) take its place, "
-                "so use one of the three"
+                "exact), event_expected and event_reading_learned (which model the slack as "
+                "unknown) take its place, so use one of them"
             )
         return v
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+from torch import nn
 
 from evhdr.crf import CRF
 
@@ -17,6 +20,7 @@ def event_loss(
     theta: float,
     expected_count: bool = False,
     weight: torch.Tensor | None = None,
+    reading: Callable[[torch.Tensor], torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """L_e: (ln R_j - ln R_i - theta * count)^2 on each pixel's own Bayer channel, in
     log-radiance units, as the brief states it ("accumulated events supervise the
@@ -28,11 +32,13 @@ def event_loss(
     counts [B] signed event counts. Zero-count pixels are supervised too (unlike the authors'
     code, which masks them out): no event says the log radiance moved by less than theta.
     With ``expected_count``, theta x count is compared with ``expected_event_change(d)``
-    instead of the rendered change d itself; ``weight`` [B] weighs each sample (see
-    ``train.draw_weights``)."""
+    instead of the rendered change d itself, and with ``reading`` (an ``EventReading``) with
+    ``reading(d)``; ``weight`` [B] weighs each sample (see ``train.draw_weights``)."""
     rows = torch.arange(log_r_i.shape[0], device=log_r_i.device)
     d = log_r_j[rows, channel] - log_r_i[rows, channel]
-    if expected_count:
+    if reading is not None:
+        d = reading(d)
+    elif expected_count:
         d = expected_event_change(d, theta)
     r2 = (d - theta * counts).pow(2)
     return (r2 if weight is None else weight * r2).mean()
@@ -45,6 +51,38 @@ def expected_event_change(d: torch.Tensor, theta: float) -> torch.Tensor:
     below one threshold shows only when the offset lies near one, and a larger change loses
     half a threshold on average. Shapes as d's."""
     return d - torch.sign(d) * torch.clamp(d.abs(), max=theta) / 2
+
+
+class EventReading(nn.Module):
+    """A learned reading of the events: theta x the mean signed count of a pixel whose log
+    radiance moves by d over a pair, g(d) = d - a tanh(d / b) (log units; odd, increasing).
+    a in (0, theta) is what a large change loses (the reference lags the level by a constant
+    share of a threshold), 1 - a / b in (0, 1) the slope at small changes (a change below a
+    threshold shows as events only where the reference sat near one). How short a recording
+    reads its changes depends on its motion (how often a pixel turns, how long it sat still),
+    so the two numbers are learned with the field: where the frames see a pixel they fix its
+    change, and the slope of 1 at large changes keeps g from taking over the field's log
+    scale. Starts at a = theta / 2, b = theta: ``expected_event_change``, smoothed."""
+
+    def __init__(self, theta: float) -> None:
+        super().__init__()
+        self.theta = theta
+        self.raw_loss = nn.Parameter(torch.zeros(()))  # sigmoid: a / theta
+        self.raw_ratio = nn.Parameter(torch.zeros(()))  # sigmoid: a / b
+
+    def constants(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(a, b) in log units."""
+        a = self.theta * torch.sigmoid(self.raw_loss)
+        return a, a / torch.sigmoid(self.raw_ratio)
+
+    def forward(self, d: torch.Tensor) -> torch.Tensor:
+        a, b = self.constants()
+        return d - a * torch.tanh(d / b)
+
+    def summary(self) -> dict[str, float]:
+        """The learned reading in thresholds: "large_loss" a / theta, "small_slope" 1 - a / b."""
+        a, b = (float(x.detach()) for x in self.constants())
+        return {"large_loss": a / self.theta, "small_slope": 1.0 - a / b}
 
 
 def frame_loss(

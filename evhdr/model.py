@@ -37,10 +37,12 @@ class EvHDRModel(nn.Module):
         n_samples: int = 96,
         crf: CRF | None = None,
         occupancy_res: int = 64,
+        reading: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.field = field
         self.crf = crf or CRF()
+        self.reading = reading  # TrainConfig.event_reading_learned's losses.EventReading
         self.register_buffer("aabb", aabb.float())  # [2, 3] world
         self.near, self.far, self.n_samples = near, far, n_samples
         self.unit = far / REFERENCE_FAR  # world units per scene unit (densities are per scene unit)

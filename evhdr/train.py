@@ -21,7 +21,7 @@ from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
 from evhdr.crf import CRF, crf_log_convexity
 from evhdr.data import TrainData, frustum_aabb, load_dataset
-from evhdr.losses import event_loss, frame_loss, unit_exposure_loss
+from evhdr.losses import EventReading, event_loss, frame_loss, unit_exposure_loss
 from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field
 from evhdr.rays import pixel_rays
 from evhdr.render import distortion_loss
@@ -44,7 +44,9 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
     res = cfg.grid_res_start if cfg.upsample_at else cfg.grid_res
     field = build_field(cfg.field, bias, res, cfg.viewdirs)
     crf = CRF(cfg.crf_hidden, cfg.crf_monotone, read_noise=cfg.frame_read_noise)
-    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, max(cfg.occupancy_res, 8))
+    reading = EventReading(cfg.theta or data.theta) if cfg.event_reading_learned else None
+    occ = max(cfg.occupancy_res, 8)
+    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading)
 
 
 def make_optimizer(cfg: TrainConfig, model: EvHDRModel) -> torch.optim.Optimizer:
@@ -411,6 +413,7 @@ class Trainer:
             self.theta,
             cfg.event_expected,
             w_e,
+            m.reading,
         )
         x = m.log_exposure(lr, b.exposure_s.to(dev), b.eexp.to(dev))
         l_c = frame_loss(m.crf.observed(x), b.target.to(dev), cfg.frame_clip_level)
@@ -485,6 +488,8 @@ class Trainer:
         summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2)}
         summary.update(w_dist=self.w_dist, w_event=self.w_event)
         summary.update(last)
+        if self.model.reading is not None:  # TrainConfig.event_reading_learned
+            summary["event_reading"] = self.model.reading.summary()
         (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
         return summary
 

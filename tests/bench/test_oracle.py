@@ -70,12 +70,12 @@ def test_count_slope_reads_the_counts_shortfall_against_the_truth(tmp_path):
     w, h = 48, 36
     ds, gt = oracle.suite.record(tmp_path / "rec", w, h, scene="desk", preset="blur")
     oracle.replace_counts(gt, ds, tmp_path / "counts.h5")
-    true_slope, line = oracle.count_slope(gt, tmp_path / "counts.h5")
+    true_slope, theta, line = oracle.count_slope(gt, tmp_path / "counts.h5")
     assert true_slope == pytest.approx(1.0, abs=0.02)
     assert line.startswith(f"theta x count on the true change: slope {true_slope:.3f}")
     with h5py.File(tmp_path / "counts.h5", "r+") as f:
         d = oracle.true_changes(gt, f)
-        theta = float(f.attrs["theta"])
+        assert theta == float(f.attrs["theta"])
         f["inter/counts"][...] = np.round(0.8 * d / theta)
     assert oracle.count_slope(gt, tmp_path / "counts.h5")[0] == pytest.approx(0.8, abs=0.02)
     assert oracle.count_slope(gt, ds)[0] < 0.97

@@ -50,12 +50,18 @@ def test_unbiased_draws_need_some_uniform_draws():
 
 
 def test_the_polarity_offset_refuses_the_other_readings_of_the_count():
-    for other in ("event_anchor", "event_expected"):
+    for other in ("event_anchor", "event_expected", "event_reading_learned"):
         with pytest.raises(EvhdrError, match=r"^training setting event_polarity_offset: .*one of"):
             load_train_config(None, event_polarity_offset=0.25, **{other: True})
         assert load_train_config(None, event_polarity_offset=0.0, **{other: True})
     with pytest.raises(EvhdrError, match="event_polarity_offset"):
         load_train_config(None, event_polarity_offset=0.6)
+
+
+def test_the_learned_reading_refuses_the_fixed_one():
+    with pytest.raises(EvhdrError, match=r"^training setting event_reading_learned: .*one of"):
+        load_train_config(None, event_expected=True, event_reading_learned=True)
+    assert load_train_config(None, event_reading_learned=True).event_reading_learned
 
 
 def test_a_negative_crf_shape_weight_is_named():

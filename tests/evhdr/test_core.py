@@ -11,7 +11,13 @@ from calibrate.camera import Camera, camera_rays
 from capture.sim.crf import CRFS, apply_crf, crf_table
 from capture.sim.events import EventGenerator
 from evhdr.crf import CRF, crf_log_convexity, log_convexity, monotonicity
-from evhdr.losses import event_loss, expected_event_change, frame_loss, unit_exposure_loss
+from evhdr.losses import (
+    EventReading,
+    event_loss,
+    expected_event_change,
+    frame_loss,
+    unit_exposure_loss,
+)
 from evhdr.metrics import above_max, error_by_level, fit_scale, hdr_metrics, signed_ratio
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
@@ -202,6 +208,50 @@ def test_expected_event_change_matches_the_simulators_pixels():
     ch, zero = torch.tensor([1]), torch.zeros(1)
     assert float(event_loss(li, lj, ch, zero, theta)) == pytest.approx(0.04)
     assert float(event_loss(li, lj, ch, zero, theta, expected_count=True)) == pytest.approx(0.01)
+
+
+def test_the_event_reading_starts_at_the_expected_change_and_stays_increasing():
+    theta = 0.3
+    r = EventReading(theta)
+    small, large = torch.tensor([0.01, -0.01]), torch.tensor([3.0, -3.0])
+    with torch.no_grad():
+        assert torch.allclose(r(small), expected_event_change(small, theta), rtol=1e-3)
+        assert torch.allclose(r(large), expected_event_change(large, theta), rtol=1e-3)
+        assert r.summary() == pytest.approx({"large_loss": 0.5, "small_slope": 0.5})
+        d = torch.linspace(-2, 2, 401)
+        for raw in ((-4.0, 4.0), (4.0, 4.0), (4.0, -4.0), (-1.0, 2.0)):
+            r.raw_loss.fill_(raw[0])
+            r.raw_ratio.fill_(raw[1])
+            g = r(d)
+            assert (g.diff() > 0).all() and torch.allclose(g, -r(-d))  # increasing, odd
+
+
+def test_the_event_reading_learns_how_short_a_recording_reads():
+    """Counts drawn from a reading that loses 0.35 of a threshold on large changes and reads
+    small ones at 0.2 of themselves: fitted through event_loss with the changes known (as the
+    frames fix them), the reading recovers both numbers."""
+    theta = 0.3
+    gen = torch.Generator().manual_seed(0)
+    truth = EventReading(theta)
+    with torch.no_grad():  # a / theta = 0.35, a / b = 0.8
+        truth.raw_loss.fill_(float(np.log(0.35 / 0.65)))
+        truth.raw_ratio.fill_(float(np.log(0.8 / 0.2)))
+    n = 20_000
+    d = theta * torch.randn(n, generator=gen) * 2
+    mean = truth(d).detach() / theta  # mean count; drawn around it
+    counts = torch.floor(mean + torch.rand(n, generator=gen))
+    li, lj = torch.zeros(n, 3), torch.zeros(n, 3)
+    lj[:, 1] = d
+    ch = torch.ones(n, dtype=torch.long)
+    fit = EventReading(theta)
+    opt = torch.optim.Adam(fit.parameters(), lr=0.05)
+    for _ in range(400):
+        opt.zero_grad()
+        event_loss(li, lj, ch, counts, theta, reading=fit).backward()
+        opt.step()
+    got = fit.summary()
+    assert got["large_loss"] == pytest.approx(0.35, abs=0.03)
+    assert got["small_slope"] == pytest.approx(0.2, abs=0.05)
 
 
 def test_hdr_metrics_scale_fit_and_identity():

@@ -515,6 +515,20 @@ def test_the_read_noise_model_trains_and_comes_back_with_the_run(tiny_dataset, t
         assert float(run.model.crf(torch.full((1, 3), -60.0)).abs().max()) < 1e-6
 
 
+def test_the_learned_event_reading_trains_and_comes_back_with_the_run(tiny_dataset, tmp_path):
+    cfg = tiny_config(
+        event_reading_learned=True, iters=30, batch_pixels=64, n_samples=16, event_warmup=(0, 1)
+    )
+    t = train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
+    raw = torch.stack([t.model.reading.raw_loss, t.model.reading.raw_ratio]).detach().cpu()
+    assert raw.abs().min() > 0  # both numbers moved from their start (0: event_expected's)
+    summary = json.loads((tmp_path / "r" / "train_summary.json").read_text())
+    assert summary["event_reading"] == pytest.approx(t.model.reading.summary())
+    run = load_run(tmp_path / "r")
+    back = torch.stack([run.model.reading.raw_loss, run.model.reading.raw_ratio]).detach().cpu()
+    assert torch.equal(back, raw)
+
+
 def test_a_run_shorter_than_its_schedule_is_warned(tiny_dataset, tmp_path, capsys):
     # the tiny schedule ends at step 120 (event_warmup): a 20-step run never reaches it
     train(tiny_dataset["path"], tmp_path / "short", tiny_config(iters=20), progress=False)
