@@ -129,10 +129,13 @@ class TrainConfig(BaseModel):
         "are in train_summary.json's event_reading. Session 47, 346x260, seed 0, 3000 steps, "
         "novel-view HDR PSNR, plain -> event_expected -> this: desk over-exposed 31.90 -> "
         "30.76 -> 31.96, desk blur 30.20 -> 33.40 -> 33.05, studio blur 30.47 -> 32.15 -> "
-        "31.90, desk under-exposed (plain -> this) 29.77 -> 30.87, CRF 0.0250 -> 0.0161 "
-        "(docs/benchmarks.md, 'A learned reading of the counts'). Not yet the default: not "
-        "measured on studio's other recordings, the held-out scene or the pipeline's size. "
-        "Use it or event_expected",
+        "31.90, desk under-exposed (plain -> this) 29.77 -> 30.87, CRF 0.0250 -> 0.0161; "
+        "sessions 47-48, plain -> this: studio over-exposed 30.48 -> 30.28, under-exposed "
+        "29.51 -> 30.15, held-out gallery over-exposed 25.19 -> 25.38, the default pipeline "
+        "(2000 steps) level (31.32 against 30.90-31.23), but at 96x72 and 400 steps behind "
+        "in all six held-out gallery runs (-0.34 to -0.96 dB per dataset) and on desk blur "
+        "by 5.42 dB, so it is no default (docs/benchmarks.md, 'A learned reading of the "
+        "counts'); for a long run at full size. Use it or event_expected",
     )
     event_anchor: bool = Field(
         False,

@@ -105,6 +105,25 @@ def test_a_held_out_scene_gets_its_own_block_and_leaves_the_main_table(tmp_path)
     assert "lead over HDR-NeRF-style +2.25 dB" in block
 
 
+def test_a_run_at_another_budget_keeps_the_block_of_the_first(tmp_path):
+    """A rerun at the same budget replaces its block; one at another budget (--steps or
+    --minutes) adds its own, under its own command, rather than overwriting the first's."""
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    none = {"gamma5": [], "quarter_exposure": []}
+    for budget in [(400, None), (400, None), (1200, None), (None, 4.0)]:
+        out = suite.summarise(
+            _rows(("gallery",)), none, "quick", 96, 72, budget, 5.0, 2, ("gallery",)
+        )
+        suite.write_docs(out, doc)
+    text = doc.read_text()
+    for mark, flag in [("", ""), ("-1200steps", " --steps 1200"), ("-4min", " --minutes 4.0")]:
+        assert text.count(f"<!-- suite{mark}-gallery:begin") == 1
+        block = text[text.index(f"<!-- suite{mark}-gallery:begin") :]
+        assert f"--seeds 2{flag} --scenes gallery" in block.splitlines()[1]
+    assert "### The suite, `--size quick --seeds 2 --steps 1200 --scenes gallery" in text
+
+
 def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n")
@@ -124,7 +143,7 @@ def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path
     suite.write_docs(out, doc)
     text = doc.read_text()
     assert text.startswith(before)  # the main block untouched
-    mark = "suite-full-desk-blur-ours-hdrnerf"
+    mark = "suite-full-2000steps-desk-blur-ours-hdrnerf"
     assert text.count(f"<!-- {mark}:begin") == 1 and f"docs/{mark}.json" in text
     block = text[text.index(f"<!-- {mark}:begin") :]
     table = [x for x in block.splitlines() if x.startswith("| blur") or x.startswith("| over")]
