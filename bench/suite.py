@@ -358,6 +358,12 @@ def _mean(vals):
     return float(np.mean(v)) if v else "n/a"
 
 
+def _names_steps(size: str, steps: int | None, minutes: float | None) -> bool:
+    """Whether the command names --steps: a count other than the size's, or any count beside
+    --minutes (--minutes alone means no step limit, so with both the command names both)."""
+    return steps is not None and (steps != SIZES[size][2] or bool(minutes))
+
+
 def _tag(
     scenes,
     size="quick",
@@ -372,7 +378,7 @@ def _tag(
     with --set, '-set-' and the settings' names)."""
     parts = [size] if size != "quick" else []
     steps, minutes = budget
-    if steps is not None and (steps != SIZES[size][2] or minutes):  # as summarise names it
+    if _names_steps(size, steps, minutes):
         parts.append(f"{steps}steps")
     if minutes:
         parts.append(f"{minutes:g}min")
@@ -418,9 +424,7 @@ def summarise(
         m: {k: _mean([r.get(k) for r in rows if r["method"] == m]) for k in keys} for m in methods
     }
     steps, minutes = budget
-    # --minutes alone means no step limit, so with both the command names both
-    named = steps is not None and (steps != SIZES[size][2] or minutes)
-    flags = f" --steps {steps}" if named else ""
+    flags = f" --steps {steps}" if _names_steps(size, steps, minutes) else ""
     flags += f" --minutes {minutes}" if minutes else ""
     for flag, picked in _narrowed(scenes, datasets, methods):
         flags += f" --{flag} {','.join(picked)}"
