@@ -194,7 +194,8 @@ def train_eval(
     """Train ``method`` (``CANDIDATE``: ours with ``settings``) for ``budget`` = (steps,
     minutes), whichever runs out first (None: no limit of that kind), and evaluate it. With
     ``by_level``, the row also holds ``nv_by_level``: where the novel views' HDR error sits
-    (``evhdr.metrics.error_by_level``)."""
+    (``evhdr.metrics.error_by_level``). A run that learns its reading of the events
+    (``event_reading_learned``) keeps the learned numbers in ``event_reading``."""
     given = (settings or {}) if method == CANDIDATE else METHODS[method][1]
     kw = {**SCHEDULE[size], **given}
     steps, minutes = budget
@@ -206,6 +207,8 @@ def train_eval(
     run = load_run(out)
     dt = float(np.median(run.data.exposure_s.numpy()))
     res = {"seed": seed, "steps": t.step, "train_s": round(t.elapsed, 1)}
+    if t.model.reading is not None:
+        res["event_reading"] = t.model.reading.summary()
     for views, tag in (("train", "in"), ("test", "nv")):
         r = evaluate(run, gt, views, exposures_s=[dt / 4, dt * 4])
         m = r["mean"]

@@ -135,7 +135,11 @@ class TrainConfig(BaseModel):
         "(2000 steps) level (31.32 against 30.90-31.23), but at 96x72 and 400 steps behind "
         "in all six held-out gallery runs (-0.34 to -0.96 dB per dataset) and on desk blur "
         "by 5.42 dB, so it is no default (docs/benchmarks.md, 'A learned reading of the "
-        "counts'); for a long run at full size. Use it or event_expected",
+        "counts'). Session 49, desk blur at 96x72: event_expected loses alike at 400 steps "
+        "(23.47 against 28.73; seed 1: 28.07 against 28.67) and gains at 1200 (31.68 against "
+        "30.06), so both need a long "
+        "run (a likely cause, not shown: early on, a smooth field's small changes are read "
+        "as twice the counts, and the contrast stretches). Use it or event_expected",
     )
     event_anchor: bool = Field(
         False,

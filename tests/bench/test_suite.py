@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from tests.bench import load
@@ -332,3 +334,14 @@ def test_the_candidate_gets_its_own_gamma5_and_consistency_rows_beside_ours(tmp_
         "24.50 dB at the preset exposure, 24.50 dB at a quarter of it (2500 us); difference "
         "0.50 dB (target: within 1 dB; per seed 0.50, 0.50)." in text
     )
+
+
+def test_a_run_that_learns_its_reading_of_the_events_keeps_the_learned_numbers(tmp_path):
+    """Its row holds what train_summary.json says the run learned, not the reading's start."""
+    ds, gt = suite.record(tmp_path / "rec", 32, 24, scene="desk", preset="blur")
+    settings = {"event_reading_learned": True, "event_warmup": (0, 1)}
+    out = tmp_path / "run"
+    row = suite.train_eval(ds, gt, out, (6, None), suite.CANDIDATE, settings=settings)
+    learned = json.loads((out / "train_summary.json").read_text())["event_reading"]
+    assert row["event_reading"] == learned
+    assert learned["large_loss"] != 0.5 and learned["small_slope"] != 0.5  # it trained
