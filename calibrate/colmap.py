@@ -111,8 +111,7 @@ def estimate_poses(
     pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
     out = Path(out)
     tmp = out.with_name(out.name + ".partial")
-    first = out.with_name(out.name + ".partial-first")
-    for d in (tmp, first):
+    for d in (tmp, out.with_name(out.name + ".partial-first")):
         shutil.rmtree(d, ignore_errors=True)
     # events for the deblur, and for the blur check where the recording has them
     rec = read_aedat4(recording, need_frames=True, need_events=deblur)
@@ -123,64 +122,22 @@ def estimate_poses(
         )
     idx = pick_frames(rec.frame_t_us, rec.frames, n_frames, skip_blurry)
     pin = camera.undistorted()
-    images: dict[str, np.ndarray] = {}
-    blurs: list[float] = []
-    names: dict[str, int] = {}
-    exposure_of: dict[int, int] = {}
-    for i in idx:
-        img = rec.frames[i]
-        if img.dtype != np.uint8:
-            img = (img / 257).astype(np.uint8)
-        s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])
-        e = exposure_blur(rec.events, s, dt, rec.width, rec.height, theta)
-        blurs.append(frame_blur(e))
-        if deblur:
-            img = event_deblurred(img, e)
-        if camera.distorted:
-            img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
-        name = f"{int(rec.frame_t_us[i])}.png"
-        images[name] = img
-        names[name] = int(rec.frame_t_us[i])
-        exposure_of[int(rec.frame_t_us[i])] = int(rec.frame_exposure_us[i])
-    blur = float(np.median(blurs))
+    images, exposure_of, blur = _frames_for_sfm(rec, idx, camera, deblur, theta)
+    names = {f"{t}.png": t for t in exposure_of}
     if blur > BLUR_HINT and not deblur:
         print(
             f"warning: the frames look motion-blurred (their radiance moves by {blur:.2f} in "
             "log within an exposure, a median of the events' blur factor); COLMAP places "
             "blurred frames better deblurred: --deblur, or poses: {deblur: true}."
         )
-    model, features, timings = _sfm(pycolmap, tmp, images, names, pin)
-    contrast = "deblurred by events" if deblur else "as recorded"
-    if _registered(model) < len(images):
-        # Dark or flat frames: on the simulator's under-exposed recording (346 x 260, 0.6 ms,
-        # median grey 24 of 255) COLMAP registered 3 of 35 frames as recorded, and all 35 on
-        # contrast-limited equalised (CLAHE) grey images. Only a retry: on well-exposed
-        # recordings CLAHE moved the poses' error either way (rotation median 0.16 -> 0.30 deg
-        # at a quarter exposure, 0.066 -> 0.060 on gamma-1/5), so it is not the default.
-        tmp.rename(first)
-        clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
-        grey = {n: clahe.apply(_grey(img)) for n, img in images.items()}
-        model2, features2, timings2 = _sfm(pycolmap, tmp, grey, names, pin)
-        if _registered(model2) > _registered(model):
-            model, features = model2, features2
-            contrast = f"{contrast}, CLAHE (retry)" if deblur else "CLAHE (retry)"
-            timings = {**timings2, "first_attempt_s": sum(timings.values())}
-            shutil.rmtree(first)
-        else:
-            shutil.rmtree(tmp)
-            first.rename(tmp)
+    model, features, timings, contrast = _sfm_with_retry(pycolmap, tmp, images, names, pin, deblur)
     if model is None:
         raise EvhdrError(
             f"COLMAP registered no frames of {recording} (median "
             f"{int(np.median(list(features.values()) or [0]))} SIFT features per "
             "frame); try more texture, less blur, more light or more frames."
         )
-    reg = {}
-    for img in model.images.values():
-        if img.has_pose:
-            w2c = np.eye(4)
-            w2c[:3] = img.cam_from_world().matrix()
-            reg[names[img.name]] = np.linalg.inv(w2c)
+    reg = _camera_poses(model, names)
     missing = sorted(set(names.values()) - set(reg))
     if missing and not allow_drop:
         raise EvhdrError(
@@ -226,6 +183,72 @@ def estimate_poses(
     return PoseResult(
         out, len(names), [int(t) for t in ts], missing, timings, err, features, contrast, blur
     )
+
+
+def _frames_for_sfm(
+    rec, idx: np.ndarray, camera: Camera, deblur: bool, theta: float
+) -> tuple[dict[str, np.ndarray], dict[int, int], float]:
+    """The picked frames ``idx`` of the recording ``rec`` as COLMAP's 8-bit images (deblurred
+    by their events with ``deblur``, undistorted) -> (name -> image, exposure start
+    timestamp_us -> exposure_us, the median of the frames' ``frame_blur``)."""
+    images: dict[str, np.ndarray] = {}
+    exposure_of: dict[int, int] = {}
+    blurs: list[float] = []
+    for i in idx:
+        img = rec.frames[i]
+        if img.dtype != np.uint8:
+            img = (img / 257).astype(np.uint8)
+        s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])
+        e = exposure_blur(rec.events, s, dt, rec.width, rec.height, theta)
+        blurs.append(frame_blur(e))
+        if deblur:
+            img = event_deblurred(img, e)
+        if camera.distorted:
+            img = cv2.undistort(img, camera.opencv_K(), camera.dist, None, camera.opencv_K())
+        images[f"{s}.png"] = img
+        exposure_of[s] = dt
+    return images, exposure_of, float(np.median(blurs))
+
+
+def _sfm_with_retry(
+    pycolmap, tmp: Path, images: dict, names: dict[str, int], pin: Camera, deblur: bool
+):
+    """``_sfm`` in ``tmp``; when it leaves frames unregistered, once more on CLAHE grey
+    images, keeping (in ``tmp``) the attempt that registers more -> (model or None, SIFT
+    features per frame by timestamp_us, timings_s, how the images were taken)."""
+    model, features, timings = _sfm(pycolmap, tmp, images, names, pin)
+    contrast = "deblurred by events" if deblur else "as recorded"
+    if _registered(model) == len(images):
+        return model, features, timings, contrast
+    # Dark or flat frames: on the simulator's under-exposed recording (346 x 260, 0.6 ms,
+    # median grey 24 of 255) COLMAP registered 3 of 35 frames as recorded, and all 35 on
+    # contrast-limited equalised (CLAHE) grey images. Only a retry: on well-exposed
+    # recordings CLAHE moved the poses' error either way (rotation median 0.16 -> 0.30 deg
+    # at a quarter exposure, 0.066 -> 0.060 on gamma-1/5), so it is not the default.
+    first = tmp.with_name(tmp.name + "-first")
+    tmp.rename(first)
+    clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
+    grey = {n: clahe.apply(_grey(img)) for n, img in images.items()}
+    model2, features2, timings2 = _sfm(pycolmap, tmp, grey, names, pin)
+    if _registered(model2) <= _registered(model):
+        shutil.rmtree(tmp)
+        first.rename(tmp)
+        return model, features, timings, contrast
+    shutil.rmtree(first)
+    contrast = f"{contrast}, CLAHE (retry)" if deblur else "CLAHE (retry)"
+    return model2, features2, {**timings2, "first_attempt_s": sum(timings.values())}, contrast
+
+
+def _camera_poses(model, names: dict[str, int]) -> dict[int, np.ndarray]:
+    """The registered frames' camera-to-world matrices (OpenCV axes, 4 x 4) by
+    timestamp_us."""
+    reg = {}
+    for img in model.images.values():
+        if img.has_pose:
+            w2c = np.eye(4)
+            w2c[:3] = img.cam_from_world().matrix()
+            reg[names[img.name]] = np.linalg.inv(w2c)
+    return reg
 
 
 def _grey(img: np.ndarray) -> np.ndarray:

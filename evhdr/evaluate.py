@@ -67,32 +67,16 @@ def evaluate(
     est = data.c2w[common].double().numpy()
     ref = gt.c2w[[index[int(data.timestamps_us[k])] for k in common]]
     a = align_poses(est, ref, data.depth_range)  # ref = s R est + t
-    s, M = a["scale"], a["matrix"]
-    R, t = M[:, :3] / s, M[:, 3]
     train = set(run.cfg.train_frames(data.n_frames))
     chosen = [k for k in common if (views == "all") or ((k in train) == (views == "train"))]
     if not chosen:
         raise EvhdrError(f"no {views} views to evaluate in this run.")
-    K = data.K.clone()
-    K[:2] *= scale
     w, h = int(round(data.width * scale)), int(round(data.height * scale))
-    preds, gts, names, dts = [], [], [], []
-    for k in chosen:
-        ts = int(data.timestamps_us[k])
-        g = gt.c2w[index[ts]]
-        c2w = np.eye(4)
-        c2w[:3, :3] = R.T @ g[:3, :3]
-        c2w[:3, 3] = R.T @ (g[:3, 3] - t) / s
-        img = run.render(K, torch.from_numpy(c2w).float(), w, h)
-        ref_img = read_exr(gt_dir / files[ts])
-        if scale != 1.0:
-            import cv2
-
-            ref_img = cv2.resize(ref_img, (w, h), interpolation=cv2.INTER_AREA)
-        preds.append(img)
-        gts.append(ref_img)
-        names.append(ts)
-        dts.append(float(data.exposure_s[k]))
+    names = [int(data.timestamps_us[k]) for k in chosen]
+    gt_c2w = [gt.c2w[index[ts]] for ts in names]
+    preds = _render_aligned(run, a, gt_c2w, scale)
+    gts = [_read_gt(gt_dir / files[ts], (data.width, data.height), (w, h)) for ts in names]
+    dts = [float(data.exposure_s[k]) for k in chosen]
     pred_stack, gt_stack = np.stack(preds), np.stack(gts)
     global_scale = fit_scale(pred_stack, gt_stack)
     if exposures_s is None:
@@ -109,18 +93,7 @@ def evaluate(
                 lm = ldr_metrics(run.ldr(p, e), ref)
                 row.update({f"{k}_{round(e * 1e6)}us": v for k, v in lm.items()})
         per_view.append(row)
-    mean = {}
-    for key in ("hdr_psnr", "hdr_psnr_raw", "hdr_ssim", "hdr_ssim_raw"):
-        vals = [v[key] for v in per_view if isinstance(v.get(key), float)]
-        mean[key] = float(np.mean(vals)) if vals else "n/a"
-    lp = [v["hdr_lpips"] for v in per_view if isinstance(v["hdr_lpips"], float)]
-    mean["hdr_lpips"] = float(np.mean(lp)) if lp else "n/a"
-    for kind in ("ldr_psnr", "ldr_ssim"):
-        keys = sorted({k for v in per_view for k in v if k.startswith(kind + "_")})
-        for k in keys:
-            mean[k] = float(np.mean([v[k] for v in per_view if k in v]))
-        if keys:  # over every view and exposure
-            mean[kind] = float(np.mean([v[k] for v in per_view for k in keys if k in v]))
+    mean = _means(per_view)
     covered = covered_range(gts, dts, None if table is None else saturation_point(table))
     if table is not None:
         err = crf_error(run, table, global_scale, covered)
@@ -133,7 +106,7 @@ def evaluate(
         "by_level": error_by_level(pred_stack, gt_stack, global_scale),
         "above_max": above_max(pred_stack, gt_stack, global_scale),
         "alignment": {
-            "scale": s,
+            "scale": a["scale"],
             "rot_err_deg_max": float(a["rot_err_deg"].max()),
             "rot_err_deg_median": float(np.median(a["rot_err_deg"])),
             "pos_err_max": float(a["pos_err"].max()),
@@ -144,16 +117,67 @@ def evaluate(
         "set": views,
         "exposures_s": list(exposures_s),
         "crf_range_ln_exposure": covered.tolist(),
-        "ldr_reference": "files"
-        if (gt_dir / "ldr").is_dir()
-        else ("crf.csv" if table is not None else "none"),
+        "ldr_reference": _ldr_reference(gt_dir, table),
     }
 
 
+def _render_aligned(run: Run, a: dict, gt_c2w: list[np.ndarray], scale: float) -> list[np.ndarray]:
+    """The run's HDR renders [H, W, 3] at ground-truth camera-to-world poses (4 x 4, OpenCV
+    axes), taken into the run's frame by the inverse of ``a`` (``align_poses``: gt = s R run +
+    t), at ``scale`` x the run's image size (K scaled alike)."""
+    data = run.data
+    s, M = a["scale"], a["matrix"]
+    R, t = M[:, :3] / s, M[:, 3]
+    K = data.K.clone()
+    K[:2] *= scale
+    w, h = int(round(data.width * scale)), int(round(data.height * scale))
+    out = []
+    for g in gt_c2w:
+        c2w = np.eye(4)
+        c2w[:3, :3] = R.T @ g[:3, :3]
+        c2w[:3, 3] = R.T @ (g[:3, 3] - t) / s
+        out.append(run.render(K, torch.from_numpy(c2w).float(), w, h))
+    return out
+
+
+def _read_gt(path: Path, native: tuple[int, int], size: tuple[int, int]) -> np.ndarray:
+    """A ground-truth HDR view [H, W, 3] at the run's ``native`` size (w, h), area-resampled
+    to ``size``."""
+    img = read_exr(path)
+    if img.shape[1::-1] != native:
+        raise EvhdrError(
+            f"{path} is {img.shape[1]}x{img.shape[0]} but the run's frames are "
+            f"{native[0]}x{native[1]}; give ground truth at the recording's resolution."
+        )
+    if size != native:
+        import cv2
+
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    return img
+
+
+def _means(per_view: list[dict]) -> dict:
+    """The views' mean of each HDR figure ("n/a" where no view has one: PSNR is inf on an
+    exact view) and of each LDR figure, per exposure and over every view and exposure."""
+    mean: dict = {}
+    for key in ("hdr_psnr", "hdr_psnr_raw", "hdr_ssim", "hdr_ssim_raw", "hdr_lpips"):
+        vals = [v[key] for v in per_view if isinstance(v.get(key), float)]
+        mean[key] = float(np.mean(vals)) if vals else "n/a"
+    for kind in ("ldr_psnr", "ldr_ssim"):
+        keys = sorted({k for v in per_view for k in v if k.startswith(kind + "_")})
+        for k in keys:
+            mean[k] = float(np.mean([v[k] for v in per_view if k in v]))
+        if keys:  # over every view and exposure
+            mean[kind] = float(np.mean([v[k] for v in per_view for k in keys if k in v]))
+    return mean
+
+
 def _ldr_reference(gt_dir: Path, table) -> str:
+    """What the LDR figures compare with: the folder's ldr/ PNGs, else its HDR through its
+    CRF table, else nothing."""
     if (gt_dir / "ldr").is_dir():
-        return "ldr/ files"
-    return "ground-truth HDR through crf.csv" if table is not None else "none"
+        return "files"
+    return "crf.csv" if table is not None else "none"
 
 
 def _crf_table(path: Path) -> np.ndarray | None:

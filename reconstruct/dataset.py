@@ -111,22 +111,7 @@ def build_dataset(
     cons = consecutive_counts(events, starts, w, h)
     cons_total = consecutive_counts(events, starts, w, h, signed=False)
     ages, polarity = last_events(events, starts, w, h)
-    pairs, counts, totals, intervals = [], [], [], []
-    for step in cfg.pair_steps:
-        if step >= len(idx):
-            warnings.append(f"pair step {step} skipped: only {len(idx)} frames")
-            continue
-        c = pair_counts(cons, step)
-        for k in range(len(c)):
-            pairs.append((k, k + step))
-            intervals.append((starts[k], starts[k + step]))
-        counts.append(c)
-        totals.append(pair_counts(cons_total, step))
-    counts = np.concatenate(counts) if counts else np.zeros((0, h, w), np.int32)
-    totals = np.concatenate(totals) if totals else np.zeros((0, h, w), np.int32)
-    for (a, b), c in zip(pairs, counts, strict=True):
-        if not np.any(c):
-            warnings.append(f"no events between frames {a} and {b}")
+    pairs, intervals, counts, totals = _inter_frame(cons, cons_total, starts, cfg, warnings)
     eexp = np.stack(
         [
             exposure_blur(events, int(s), int(e), w, h, cfg.theta)
@@ -168,6 +153,34 @@ def build_dataset(
     )
     _write(out, slices, cam, depth_range, _attrs(rec, recording, cfg, warnings, len(events)))
     return SliceResult(out, len(idx), len(pairs), warnings)
+
+
+def _inter_frame(
+    cons: np.ndarray, cons_total: np.ndarray, starts: np.ndarray, cfg: SliceConfig, warnings
+) -> tuple[list, list, np.ndarray, np.ndarray]:
+    """The inter-frame sets: for each of ``cfg.pair_steps`` every pair of frames that many
+    apart, from the consecutive frames' signed and unsigned counts ``cons`` / ``cons_total``
+    [F-1, H, W] and the frames' exposure starts [F] (timestamp_us) -> (pairs (k, k + step),
+    their intervals (start_k, start_k+step) in us, signed counts [P, H, W], event totals
+    [P, H, W]). A step with too few frames, and a pair without events, add to ``warnings``."""
+    h, w = cons.shape[1:]
+    pairs, intervals, counts, totals = [], [], [], []
+    for step in cfg.pair_steps:
+        if step >= len(starts):
+            warnings.append(f"pair step {step} skipped: only {len(starts)} frames")
+            continue
+        c = pair_counts(cons, step)
+        for k in range(len(c)):
+            pairs.append((k, k + step))
+            intervals.append((starts[k], starts[k + step]))
+        counts.append(c)
+        totals.append(pair_counts(cons_total, step))
+    counts = np.concatenate(counts) if counts else np.zeros((0, h, w), np.int32)
+    totals = np.concatenate(totals) if totals else np.zeros((0, h, w), np.int32)
+    for (a, b), c in zip(pairs, counts, strict=True):
+        if not np.any(c):
+            warnings.append(f"no events between frames {a} and {b}")
+    return pairs, intervals, counts, totals
 
 
 def _filter(events: np.ndarray, w: int, h: int, cfg: SliceConfig) -> np.ndarray:

@@ -209,3 +209,22 @@ def test_eval_against_a_folder_that_is_not_ground_truth_says_so(tmp_path):
     assert res.exit_code == 1 and "no transforms.json" in res.output, res.output
     assert "docs/ground-truth.md" in res.output and "Traceback" not in res.output
     assert not out.exists()
+
+
+def test_ground_truth_at_another_resolution_is_named(tiny_dataset, tmp_path):
+    """A ground-truth view whose size is not the run's: one sentence names the file and both
+    sizes (before, the figures were taken on mismatched arrays)."""
+    import shutil
+
+    import pytest
+
+    from capture.errors import EvhdrError
+    from capture.exr import write_exr
+
+    gt = tmp_path / "gt"
+    shutil.copytree(tiny_dataset["gt"], gt)
+    run = ExactRun(gt)
+    view = run.files[1]  # a held-out view (every other frame is one)
+    write_exr(view, read_exr(view)[:-2])
+    with pytest.raises(EvhdrError, match=r"is \d+x\d+ but the run's frames are"):
+        evaluate(run, gt, views="test")
