@@ -41,6 +41,8 @@ def _level_html(rows: list[dict]) -> str:
 
 
 def write_report(run_dir: Path, stage_dir: Path) -> Path:
+    """``run_dir/report.html`` from what the stages wrote (a section per stage that has
+    something to show), written whole or not at all; its SHA-256 into ``stage_dir``."""
     run_dir = Path(run_dir)
     parts = [f"<h1>evhdr run: {html.escape(run_dir.name)}</h1>"]
     stages = ("record", "poses", "slice", "train", "export", "evaluate")
@@ -48,69 +50,15 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
         "<h2>Stages</h2>"
         + _table([(s, f"{_manifest(run_dir, s).get('wall_s', 'n/a')} s") for s in stages])
     )
-    ev = run_dir / "evaluate" / "metrics.json"
-    if ev.exists():
-        m = json.loads(ev.read_text())
-        if "mean" in m:
-            rows = [(f"{k} ({m['set']} views)", v) for k, v in m["mean"].items()]
-            rows += [("global scale fitted to GT", m["scale"])]
-            if m.get("above_max", {}).get("share", 0) > 0:  # what the protocol's clip hides
-                a = m["above_max"]
-                rows += [
-                    (
-                        "rendered values above the GT maximum (clipped, not charged)",
-                        f"{100 * a['share']:.2f}%, median {a['median_ratio']:.3g}x it",
-                    )
-                ]
-            rows += [(f"pose alignment {k}", v) for k, v in m["alignment"].items()]
-            parts.append(
-                "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "
-                "hdr_psnr_raw without)</h2>" + _table(rows)
-            )
-        if m.get("by_level"):
-            parts.append(_level_html(m["by_level"]))
-    tr = _manifest(run_dir, "train").get("info", {})
-    if tr:
-        rows = [(k, tr[k]) for k in ("steps", "elapsed_s") if k in tr]
-        # small figures: three significant digits, not three decimals
-        if "w_dist" in tr:
-            rows.append(("distortion weight used", f"{tr['w_dist']:.3g}"))
-        if "w_event" in tr:
-            rows.append(("event weight used", f"{tr['w_event']:.3g}"))
-        rows += [(f"final {k}", f"{tr[k]:.3g}") for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
-        parts.append("<h2>Training</h2>" + _table(rows))
+    parts += _metrics_html(run_dir / "evaluate" / "metrics.json")
+    parts += _training_html(_manifest(run_dir, "train").get("info", {}))
     poses = _manifest(run_dir, "poses").get("info", {})
     if poses:
         parts.append("<h2>Pose registration</h2>" + _table(list(poses.items())))
     rec = _manifest(run_dir, "record").get("info", {}).get("summary", {})
     if rec:
         parts.append("<h2>Recording</h2>" + _table(list(rec.items())))
-    ds = run_dir / "slice" / "dataset.h5"
-    if ds.exists():
-        with h5py.File(ds) as f:
-            counts = f["inter/counts"]
-            pairs = f["inter/pairs"][:]
-            sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
-            intra = f["intra/n_events"][:]
-        steps = pairs[:, 1] - pairs[:, 0]
-        # the longer windows overlap the shortest: one row per window (none for one frame)
-        short = steps == (steps.min() if len(steps) else 0)
-        rows = "".join(
-            f"<tr><td>{a}&rarr;{b}</td><td>{s}</td></tr>"
-            for (a, b), s, k in zip(pairs, sums, short, strict=True)
-            if k
-        )
-        if len(pairs):
-            ks = ", ".join(str(int(k)) for k in sorted(set(steps.tolist())))
-            windows = f"{len(pairs)} inter-frame pairs of steps {ks} frames, the "
-            windows += f"{int(short.sum())} shortest below"
-        else:
-            windows = "0 inter-frame pairs (a single frame has no window between frames)"
-        parts.append(
-            "<h2>Events per window</h2><p>intra-exposure events per frame: "
-            f"median {int(np.median(intra))}, max {int(intra.max())}; {windows}</p>"
-            f"<table><tr><th>pair</th><th>sum |count|</th></tr>{rows}</table>"
-        )
+    parts += _events_html(run_dir / "slice" / "dataset.h5")
     parts += _views(run_dir)
     doc = (
         "<!doctype html><html><head><meta charset='utf-8'><title>evhdr report</title>"
@@ -126,6 +74,79 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
 
     (stage_dir / "report.sha256").write_text(hashlib.sha256(doc.encode()).hexdigest())
     return out
+
+
+def _metrics_html(path: Path) -> list[str]:
+    """The evaluate stage's metrics.json: the mean figures, the fitted scale, what the
+    protocol's clip hides, the pose alignment, the error by level."""
+    if not path.exists():
+        return []
+    m = json.loads(path.read_text())
+    parts = []
+    if "mean" in m:
+        rows = [(f"{k} ({m['set']} views)", v) for k, v in m["mean"].items()]
+        rows += [("global scale fitted to GT", m["scale"])]
+        if m.get("above_max", {}).get("share", 0) > 0:  # what the protocol's clip hides
+            a = m["above_max"]
+            rows += [
+                (
+                    "rendered values above the GT maximum (clipped, not charged)",
+                    f"{100 * a['share']:.2f}%, median {a['median_ratio']:.3g}x it",
+                )
+            ]
+        rows += [(f"pose alignment {k}", v) for k, v in m["alignment"].items()]
+        parts.append(
+            "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "
+            "hdr_psnr_raw without)</h2>" + _table(rows)
+        )
+    if m.get("by_level"):
+        parts.append(_level_html(m["by_level"]))
+    return parts
+
+
+def _training_html(tr: dict) -> list[str]:
+    """The train stage's manifest info: steps, time, the weights the run used, final losses."""
+    if not tr:
+        return []
+    rows = [(k, tr[k]) for k in ("steps", "elapsed_s") if k in tr]
+    # small figures: three significant digits, not three decimals
+    if "w_dist" in tr:
+        rows.append(("distortion weight used", f"{tr['w_dist']:.3g}"))
+    if "w_event" in tr:
+        rows.append(("event weight used", f"{tr['w_event']:.3g}"))
+    rows += [(f"final {k}", f"{tr[k]:.3g}") for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
+    return ["<h2>Training</h2>" + _table(rows)]
+
+
+def _events_html(ds: Path) -> list[str]:
+    """The sliced dataset's events: intra-exposure events per frame, and the sum of |count|
+    of each shortest inter-frame window."""
+    if not ds.exists():
+        return []
+    with h5py.File(ds) as f:
+        counts = f["inter/counts"]
+        pairs = f["inter/pairs"][:]
+        sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
+        intra = f["intra/n_events"][:]
+    steps = pairs[:, 1] - pairs[:, 0]
+    # the longer windows overlap the shortest: one row per window (none for one frame)
+    short = steps == (steps.min() if len(steps) else 0)
+    rows = "".join(
+        f"<tr><td>{a}&rarr;{b}</td><td>{s}</td></tr>"
+        for (a, b), s, k in zip(pairs, sums, short, strict=True)
+        if k
+    )
+    if len(pairs):
+        ks = ", ".join(str(int(k)) for k in sorted(set(steps.tolist())))
+        windows = f"{len(pairs)} inter-frame pairs of steps {ks} frames, the "
+        windows += f"{int(short.sum())} shortest below"
+    else:
+        windows = "0 inter-frame pairs (a single frame has no window between frames)"
+    return [
+        "<h2>Events per window</h2><p>intra-exposure events per frame: "
+        f"median {int(np.median(intra))}, max {int(intra.max())}; {windows}</p>"
+        f"<table><tr><th>pair</th><th>sum |count|</th></tr>{rows}</table>"
+    ]
 
 
 # each exposure slider swaps its LDR image and label (data in the slider's data-views)
