@@ -12,11 +12,12 @@ the full size's schedule, ``--steps`` steps, seed 0) and evaluated on the novel 
   centre (``BLUR_RENDERS`` renders; what one E_exp per pixel can say at best);
 - ``counts``: ``inter/counts`` replaced by round(d / theta), d the true change of the pixel's
   own log intensity between the pair's exposure starts (within half a threshold of the
-  truth), with L_e's swing weight off (``event_threshold_sigma`` 0: every sample alike);
-- ``slope``: the dataset as sliced, but L_e's theta divided by the least-squares slope of
-  theta x count on d (over every pair and valid pixel; d as for ``counts``): the counts'
-  global shortfall taken out and their scatter left, which splits what ``counts`` gains into
-  the bias of the reading and its scatter;
+  truth), with L_e's swing weight off (``event_threshold_sigma`` 0: every sample alike) and
+  the plain count (``event_reading_learned`` off);
+- ``slope``: the dataset as sliced and the plain count, but L_e's theta divided by the
+  least-squares slope of theta x count on d (over every pair and valid pixel; d as for
+  ``counts``): the counts' global shortfall taken out and their scatter left, which splits
+  what ``counts`` gains into the bias of the reading and its scatter;
 - ``frames``: ``frames/rgb`` replaced by what a perfect sensor would give at the recording's
   exposures: the ground truth's radiance at the exposure start (``hdr/*.exr``) through the
   simulator's gain, white balance and CRF, 8-bit, with no blur, noise or mosaic, and
@@ -65,6 +66,9 @@ from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory 
 
 MODES = ("none", "eexp", "counts", "slope", "frames", "ideal")
 BLUR_RENDERS = 24  # renders over one exposure for the true blur factor
+# training on true counts (round(d / theta)): every sample alike, and the plain reading, as
+# a count within half a threshold of the change has no slack for a learned reading to model
+TRUE_COUNTS = {"event_threshold_sigma": 0.0, "event_reading_learned": False}
 
 
 def own_channel(rgb: np.ndarray, chan: np.ndarray) -> np.ndarray:
@@ -208,16 +212,16 @@ def main() -> None:
                 data = Path(tmp) / "eexp.h5"
                 print(replace_eexp(cfg, ds, data), flush=True)
             elif mode == "counts":
-                data, settings = Path(tmp) / "counts.h5", {"event_threshold_sigma": 0.0}
+                data, settings = Path(tmp) / "counts.h5", dict(TRUE_COUNTS)
                 print(replace_counts(gt, ds, data), flush=True)
             elif mode == "slope":
                 slope, theta, line = count_slope(gt, ds)
                 print(line, flush=True)
-                settings = {"theta": theta / slope}
+                settings = {"theta": theta / slope, "event_reading_learned": False}
             elif mode in ("frames", "ideal"):
                 data = Path(tmp) / f"{mode}.h5"
                 if mode == "ideal":
-                    settings = {"event_threshold_sigma": 0.0}
+                    settings = dict(TRUE_COUNTS)
                     print(replace_counts(gt, ds, data), flush=True)
                 print(replace_frames(cfg, gt, data if mode == "ideal" else ds, data), flush=True)
             out = Path(tmp) / f"run-{mode}"

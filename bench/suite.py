@@ -86,8 +86,14 @@ SCHEDULE = {
 }
 DATASETS = ("over-exposed", "blur", "under-exposed")
 LEAD_TARGET = {"over-exposed": 5.0, "blur": 10.0, "under-exposed": 10.0}  # dB over HDR-NeRF-style
-# the frames-only methods see no events, so their pixels are drawn uniformly too
-NO_EVENTS = {"w_event": 0.0, "use_eexp": False, "event_share": 0.0}
+# the frames-only methods see no events, so their pixels are drawn uniformly too (and they
+# have no count to read)
+NO_EVENTS = {
+    "w_event": 0.0,
+    "use_eexp": False,
+    "event_share": 0.0,
+    "event_reading_learned": False,
+}
 METHODS = {
     "ours": ("EvHDR-NeRF (ours)", {}),
     "hdrnerf": ("HDR-NeRF-style (frames, 2 exposures)", NO_EVENTS),
@@ -96,12 +102,14 @@ METHODS = {
         "events only",
         # no empty-space skipping: events alone build a diffuse field that the grid's density
         # threshold prunes (desk, 173x130, 400 steps: 13.28 dB without the grid, 10.19 with)
+        # and EventNeRF's plain count: without frames nothing fixes a learned reading
         {
             "w_frame": 0.0,
             "w_unit": 0.0,
             "use_eexp": False,
             "event_warmup": (0, 0),
             "occupancy_res": 0,
+            "event_reading_learned": False,
         },
     ),
 }
@@ -180,6 +188,27 @@ def resolve_budget(
     return steps or SIZES[size][2], minutes
 
 
+def train_config(
+    method: str,
+    size: str,
+    budget: tuple[int | None, float | None],
+    seed: int = 0,
+    settings: dict | None = None,
+) -> TrainConfig:
+    """The training settings of ``method`` (``CANDIDATE``: ours with ``settings``) at the
+    size's schedule for ``budget`` = (steps, minutes)."""
+    given = (settings or {}) if method == CANDIDATE else METHODS[method][1]
+    steps, minutes = budget
+    return TrainConfig(
+        holdout_every=2,
+        iters=steps or 1_000_000,
+        minutes=minutes,
+        threads=2,
+        seed=seed,
+        **{**SCHEDULE[size], **given},
+    )
+
+
 def train_eval(
     ds: Path,
     gt: Path,
@@ -196,12 +225,7 @@ def train_eval(
     ``by_level``, the row also holds ``nv_by_level``: where the novel views' HDR error sits
     (``evhdr.metrics.error_by_level``). A run that learns its reading of the events
     (``event_reading_learned``) keeps the learned numbers in ``event_reading``."""
-    given = (settings or {}) if method == CANDIDATE else METHODS[method][1]
-    kw = {**SCHEDULE[size], **given}
-    steps, minutes = budget
-    cfg = TrainConfig(
-        holdout_every=2, iters=steps or 1_000_000, minutes=minutes, threads=2, seed=seed, **kw
-    )
+    cfg = train_config(method, size, budget, seed, settings)
     t = Trainer(ds, out, cfg)
     t.fit(progress=False)
     run = load_run(out)

@@ -6,7 +6,15 @@ from pathlib import Path
 from typing import Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from capture.errors import EvhdrError, first_validation_error
 
@@ -118,28 +126,29 @@ class TrainConfig(BaseModel):
         "default 30.74): for a recording under strong camera shake",
     )
     event_reading_learned: bool = Field(
-        False,
+        True,
         description="L_e compares theta x count with a learned reading of the rendered change "
         "(losses.EventReading: g(d) = d - a tanh(d / b), its two numbers trained with the "
-        "field, starting at event_expected's formula) instead of the change itself: how much "
-        "shorter than a change its count reads depends on the recording's motion. Against the "
-        "simulator's truth (173x130, all pairs and pixels), a pair's mean count for a change "
-        "of 0.1-0.25 thresholds: desk over-exposed 0.034 (0.2 x the change), desk blur 0.093 "
-        "(0.55 x); for 3-5 thresholds both 0.32 of a threshold short. The learned numbers "
-        "are in train_summary.json's event_reading. Session 47, 346x260, seed 0, 3000 steps, "
-        "novel-view HDR PSNR, plain -> event_expected -> this: desk over-exposed 31.90 -> "
-        "30.76 -> 31.96, desk blur 30.20 -> 33.40 -> 33.05, studio blur 30.47 -> 32.15 -> "
-        "31.90, desk under-exposed (plain -> this) 29.77 -> 30.87, CRF 0.0250 -> 0.0161; "
-        "sessions 47-48, plain -> this: studio over-exposed 30.48 -> 30.28, under-exposed "
-        "29.51 -> 30.15, held-out gallery over-exposed 25.19 -> 25.38, the default pipeline "
-        "(2000 steps) level (31.32 against 30.90-31.23), but at 96x72 and 400 steps behind "
-        "in all six held-out gallery runs (-0.34 to -0.96 dB per dataset) and on desk blur "
-        "by 5.42 dB, so it is no default (docs/benchmarks.md, 'A learned reading of the "
-        "counts'). Session 49, desk blur at 96x72: event_expected loses alike at 400 steps "
-        "(23.47 against 28.73; seed 1: 28.07 against 28.67) and gains at 1200 (31.68 against "
-        "30.06), so both need a long "
-        "run (a likely cause, not shown: early on, a smooth field's small changes are read "
-        "as twice the counts, and the contrast stretches). Use it or event_expected",
+        "field) instead of the change itself: how much shorter than a change its count reads "
+        "depends on the recording's motion (against the simulator's truth, a change of 0.1-0.25 "
+        "thresholds reads 0.2 x itself in smooth motion, 0.55 x under camera shake; one of 3-5 "
+        "thresholds 0.32 of a threshold short on both). The learned numbers are in "
+        "train_summary.json's event_reading. The default since session 50, started near the "
+        "plain count (event_reading_start_slope): at 346x260 and 3000 steps, novel-view HDR "
+        "PSNR, plain -> this, desk blur 30.20 -> 32.82, desk over-exposed 31.90 -> 32.21, "
+        "held-out gallery over-exposed 25.19 -> 25.08; at "
+        "96x72 and 400 steps 0.2-0.5 dB behind on most recordings (docs/benchmarks.md, 'A "
+        "learned reading of the counts'). Off: the paper's plain count. Choosing "
+        "event_expected, event_anchor or an event_polarity_offset turns it off",
+    )
+    event_reading_start_slope: float = Field(
+        0.95,
+        gt=0,
+        lt=1,
+        description="event_reading_learned: the small-change slope its reading starts at (a "
+        "/ theta starts at 0.5); near 1 the plain count, 0.5 event_expected's formula "
+        "(sessions 47-49's start, which lost 5.4 dB on desk blur at 96x72 and 400 steps "
+        "where this start loses 0.3; at 346x260 and 3000 steps 33.05 against 32.82)",
     )
     event_anchor: bool = Field(
         False,
@@ -347,14 +356,26 @@ class TrainConfig(BaseModel):
             )
         return v
 
+    @model_validator(mode="before")
+    @classmethod
+    def _other_reading(cls, data):
+        """The learned reading is the default; a setting that asks for another reading of the
+        count (event_expected, event_anchor, event_polarity_offset) turns it off, unless it is
+        named too (then ``_reading`` and ``_polarity`` refuse what cannot go together)."""
+        if isinstance(data, dict) and "event_reading_learned" not in data:
+            try:
+                offset = float(data.get("event_polarity_offset") or 0)
+            except (TypeError, ValueError):
+                offset = 0.0  # not a number: the field's own check names it
+            if data.get("event_expected") or data.get("event_anchor") or offset > 0:
+                data = {**data, "event_reading_learned": False}
+        return data
+
     @field_validator("event_reading_learned")
     @classmethod
     def _reading(cls, v: bool, info: ValidationInfo) -> bool:
         if v and info.data.get("event_expected"):
-            raise ValueError(
-                "learns the reading that event_expected fixes (and starts at its formula), so "
-                "use one of the two"
-            )
+            raise ValueError("learns the reading that event_expected fixes, so use one of the two")
         return v
 
     @field_validator("event_polarity_offset")

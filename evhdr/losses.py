@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import torch
@@ -62,13 +63,17 @@ class EventReading(nn.Module):
     reads its changes depends on its motion (how often a pixel turns, how long it sat still),
     so the two numbers are learned with the field: where the frames see a pixel they fix its
     change, and the slope of 1 at large changes keeps g from taking over the field's log
-    scale. Starts at a = theta / 2, b = theta: ``expected_event_change``, smoothed."""
+    scale. Starts at a = theta / 2 and the small-change slope ``start_slope``: 0.5 is
+    ``expected_event_change``, smoothed; near 1 it starts near the plain count."""
 
-    def __init__(self, theta: float) -> None:
+    def __init__(self, theta: float, start_slope: float = 0.5) -> None:
         super().__init__()
+        if not 0 < start_slope < 1:
+            raise ValueError(f"start_slope must lie in (0, 1), not {start_slope}")
         self.theta = theta
         self.raw_loss = nn.Parameter(torch.zeros(()))  # sigmoid: a / theta
-        self.raw_ratio = nn.Parameter(torch.zeros(()))  # sigmoid: a / b
+        # sigmoid: a / b = 1 - the small-change slope
+        self.raw_ratio = nn.Parameter(torch.tensor(math.log((1 - start_slope) / start_slope)))
 
     def constants(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(a, b) in log units."""

@@ -44,7 +44,9 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
     res = cfg.grid_res_start if cfg.upsample_at else cfg.grid_res
     field = build_field(cfg.field, bias, res, cfg.viewdirs)
     crf = CRF(cfg.crf_hidden, cfg.crf_monotone, read_noise=cfg.frame_read_noise)
-    reading = EventReading(cfg.theta or data.theta) if cfg.event_reading_learned else None
+    reading = None
+    if cfg.event_reading_learned:
+        reading = EventReading(cfg.theta or data.theta, cfg.event_reading_start_slope)
     occ = max(cfg.occupancy_res, 8)
     return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading)
 

@@ -344,4 +344,19 @@ def test_a_run_that_learns_its_reading_of_the_events_keeps_the_learned_numbers(t
     row = suite.train_eval(ds, gt, out, (6, None), suite.CANDIDATE, settings=settings)
     learned = json.loads((out / "train_summary.json").read_text())["event_reading"]
     assert row["event_reading"] == learned
-    assert learned["large_loss"] != 0.5 and learned["small_slope"] != 0.5  # it trained
+    start = suite.train_config(suite.CANDIDATE, "quick", (6, None), 0, settings)
+    # it trained: both numbers moved from where the reading starts
+    assert learned["large_loss"] != 0.5
+    assert learned["small_slope"] != pytest.approx(start.event_reading_start_slope, abs=1e-9)
+
+
+def test_ours_learns_its_reading_of_the_counts_and_the_baselines_do_not():
+    """The learned reading is ours' default; the events-only baseline keeps EventNeRF's plain
+    count (without frames nothing fixes a learned reading) and the frames-only ones have no
+    count to read."""
+    for size in suite.SIZES:
+        assert suite.train_config("ours", size, (10, None)).event_reading_learned
+        for method in ("hdrnerf", "frames", "events"):
+            assert not suite.train_config(method, size, (10, None)).event_reading_learned, method
+    plain = suite.train_config(suite.CANDIDATE, "quick", (10, None), 0, {"event_expected": True})
+    assert plain.event_expected and not plain.event_reading_learned

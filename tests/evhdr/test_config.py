@@ -64,6 +64,23 @@ def test_the_learned_reading_refuses_the_fixed_one():
     assert load_train_config(None, event_reading_learned=True).event_reading_learned
 
 
+def test_the_learned_reading_is_the_default_and_another_reading_turns_it_off():
+    cfg = load_train_config(None)
+    assert cfg.event_reading_learned and cfg.event_reading_start_slope == 0.95
+    for other in (
+        {"event_expected": True},
+        {"event_anchor": True},
+        {"event_polarity_offset": 0.25},
+    ):
+        assert not load_train_config(None, **other).event_reading_learned, other
+    assert load_train_config(None, event_polarity_offset=0.0).event_reading_learned
+    assert not load_train_config(None, event_reading_learned=False).event_reading_learned
+    with pytest.raises(
+        EvhdrError, match=r"^training setting event_reading_start_slope: .*less than"
+    ):
+        load_train_config(None, event_reading_start_slope=1.0)
+
+
 def test_a_negative_crf_shape_weight_is_named():
     with pytest.raises(EvhdrError, match=r"^training setting w_crf_shape: .*greater than or equal"):
         load_train_config(None, w_crf_shape=-1.0)

@@ -224,6 +224,14 @@ def test_the_event_reading_starts_at_the_expected_change_and_stays_increasing():
             r.raw_ratio.fill_(raw[1])
             g = r(d)
             assert (g.diff() > 0).all() and torch.allclose(g, -r(-d))  # increasing, odd
+    # started near the plain count: a small change reads 0.95 of itself, a large one loses a /
+    # theta = 0.5 only beyond b = 10 thresholds
+    near = EventReading(theta, start_slope=0.95)
+    assert near.summary() == pytest.approx({"large_loss": 0.5, "small_slope": 0.95})
+    with torch.no_grad():
+        assert torch.allclose(near(small), 0.95 * small, rtol=1e-3)
+    with pytest.raises(ValueError, match="start_slope"):
+        EventReading(theta, start_slope=1.0)
 
 
 def test_the_event_reading_learns_how_short_a_recording_reads():

@@ -10,6 +10,7 @@ from capture.errors import EvhdrError
 from capture.exr import read_exr
 from evhdr.crf import monotonicity
 from evhdr.export import load_run, render_image, render_views
+from evhdr.losses import EventReading
 from evhdr.metrics import fit_scale, hdr_metrics
 from evhdr.train import train
 from tests.evhdr.conftest import tiny_config
@@ -519,9 +520,11 @@ def test_the_learned_event_reading_trains_and_comes_back_with_the_run(tiny_datas
     cfg = tiny_config(
         event_reading_learned=True, iters=30, batch_pixels=64, n_samples=16, event_warmup=(0, 1)
     )
+    start = EventReading(0.3, cfg.event_reading_start_slope)
+    start = torch.stack([start.raw_loss, start.raw_ratio]).detach()
     t = train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
     raw = torch.stack([t.model.reading.raw_loss, t.model.reading.raw_ratio]).detach().cpu()
-    assert raw.abs().min() > 0  # both numbers moved from their start (0: event_expected's)
+    assert (raw - start).abs().min() > 0  # both numbers moved from their start
     summary = json.loads((tmp_path / "r" / "train_summary.json").read_text())
     assert summary["event_reading"] == pytest.approx(t.model.reading.summary())
     run = load_run(tmp_path / "r")
