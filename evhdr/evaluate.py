@@ -74,7 +74,7 @@ def evaluate(
     w, h = int(round(data.width * scale)), int(round(data.height * scale))
     names = [int(data.timestamps_us[k]) for k in chosen]
     gt_c2w = [gt.c2w[index[ts]] for ts in names]
-    preds = _render_aligned(run, a, gt_c2w, scale)
+    preds = _render_aligned(run, a, gt_c2w, scale, (w, h))
     gts = [_read_gt(gt_dir / files[ts], (data.width, data.height), (w, h)) for ts in names]
     dts = [float(data.exposure_s[k]) for k in chosen]
     pred_stack, gt_stack = np.stack(preds), np.stack(gts)
@@ -121,22 +121,23 @@ def evaluate(
     }
 
 
-def _render_aligned(run: Run, a: dict, gt_c2w: list[np.ndarray], scale: float) -> list[np.ndarray]:
+def _render_aligned(
+    run: Run, a: dict, gt_c2w: list[np.ndarray], scale: float, size: tuple[int, int]
+) -> list[np.ndarray]:
     """The run's HDR renders [H, W, 3] at ground-truth camera-to-world poses (4 x 4, OpenCV
     axes), taken into the run's frame by the inverse of ``a`` (``align_poses``: gt = s R run +
-    t), at ``scale`` x the run's image size (K scaled alike)."""
+    t), at ``size`` (w, h), ``scale`` x the run's image size (K scaled alike)."""
     data = run.data
     s, M = a["scale"], a["matrix"]
     R, t = M[:, :3] / s, M[:, 3]
     K = data.K.clone()
     K[:2] *= scale
-    w, h = int(round(data.width * scale)), int(round(data.height * scale))
     out = []
     for g in gt_c2w:
         c2w = np.eye(4)
         c2w[:3, :3] = R.T @ g[:3, :3]
         c2w[:3, 3] = R.T @ (g[:3, 3] - t) / s
-        out.append(run.render(K, torch.from_numpy(c2w).float(), w, h))
+        out.append(run.render(K, torch.from_numpy(c2w).float(), *size))
     return out
 
 
@@ -157,8 +158,8 @@ def _read_gt(path: Path, native: tuple[int, int], size: tuple[int, int]) -> np.n
 
 
 def _means(per_view: list[dict]) -> dict:
-    """The views' mean of each HDR figure ("n/a" where no view has one: PSNR is inf on an
-    exact view) and of each LDR figure, per exposure and over every view and exposure."""
+    """The views' mean of each HDR figure ("n/a" where no view has a number: LPIPS without
+    its weights) and of each LDR figure, per exposure and over every view and exposure."""
     mean: dict = {}
     for key in ("hdr_psnr", "hdr_psnr_raw", "hdr_ssim", "hdr_ssim_raw", "hdr_lpips"):
         vals = [v[key] for v in per_view if isinstance(v.get(key), float)]
