@@ -81,6 +81,19 @@ def test_the_learned_reading_is_the_default_and_another_reading_turns_it_off():
         load_train_config(None, event_reading_start_slope=1.0)
 
 
+def test_a_non_number_polarity_offset_is_named_by_its_own_field(tmp_path):
+    # the default's precedence rule reads the offset before the fields are checked; a value that
+    # is not a number must still end in the field's own sentence, not in the rule's float()
+    bad = tmp_path / "train.yaml"
+    bad.write_text("event_polarity_offset: a quarter\n")
+    with pytest.raises(
+        EvhdrError, match=r"^training setting event_polarity_offset: .*valid number"
+    ):
+        load_train_config(bad)
+    with pytest.raises(EvhdrError, match=r"^training setting event_polarity_offset: "):
+        load_train_config(None, event_polarity_offset=[0.25])
+
+
 def test_a_negative_crf_shape_weight_is_named():
     with pytest.raises(EvhdrError, match=r"^training setting w_crf_shape: .*greater than or equal"):
         load_train_config(None, w_crf_shape=-1.0)
