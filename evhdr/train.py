@@ -366,19 +366,11 @@ class Trainer:
 
     # --- one step ------------------------------------------------------------------------
     def train_step(self) -> dict[str, float]:
+        """One optimiser step on one batch: L = w_e(step) L_e + w_frame L_c + w_unit L_u, plus
+        the regularisers that are on. Returns (and keeps in ``last``) the step's loss terms."""
         cfg, m = self.cfg, self.model
         g = torch.Generator().manual_seed(cfg.seed * 1_000_003 + self.step)
-        if (
-            cfg.occupancy_res
-            and self.step >= cfg.occupancy_start
-            and (self.step - cfg.occupancy_start) % cfg.occupancy_every == 0
-        ):
-            m.update_grid(g)
-        res = grid_resolution(cfg, self.step)
-        if cfg.field == "tensorf" and res != m.field.res:
-            m.field.upsample(res)  # new parameter shapes: a fresh optimiser state
-            self.opt = make_optimizer(cfg, m)
-        set_lr(self.opt, cfg, progress(cfg, self.step, self.elapsed))
+        self._follow_schedule(g)
         b = sample_batch(
             self.data,
             self.pair_ids,
@@ -398,15 +390,6 @@ class Trainer:
         n = cfg.batch_pixels
         lr = out["log_radiance"][: 2 * n]  # the frames' rays
         lr_e = lr if b.e_index is None else out["log_radiance"][b.e_index.to(dev)]  # L_e's
-        w_e = None
-        if cfg.event_share_unbiased:
-            w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
-        if cfg.event_threshold_sigma > 0:
-            w_s = swing_weights(b.counts, b.event_total, cfg.event_threshold_sigma, self.theta)
-            w_e = w_s.to(dev) if w_e is None else w_e * w_s.to(dev)
-        if self.w_event < cfg.w_event:  # event_follows_level lowered it, but not where clipped
-            whole = clipped_whole(b.target, b.channel, self.w_event / cfg.w_event).to(dev)
-            w_e = whole if w_e is None else w_e * whole
         l_e = event_loss(
             lr_e[:n],
             lr_e[n:],
@@ -414,23 +397,16 @@ class Trainer:
             event_counts(b, cfg.event_polarity_offset).to(dev),
             self.theta,
             cfg.event_expected,
-            w_e,
+            self._event_sample_weights(b),
             m.reading,
         )
         x = m.log_exposure(lr, b.exposure_s.to(dev), b.eexp.to(dev))
         l_c = frame_loss(m.crf.observed(x), b.target.to(dev), cfg.frame_clip_level)
         l_u = unit_exposure_loss(m.crf)
         weight_e = event_weight(cfg, self.step, self.w_event)
-        loss = weight_e * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u
-        if cfg.w_crf_shape > 0:  # over the log exposures this batch's frames reach
-            lo, hi = float(x.detach().min()), float(x.detach().max())
-            loss = loss + cfg.w_crf_shape * crf_log_convexity(m.crf, lo, hi + 1e-3)
-        if self.w_dist > 0:
-            loss = loss + self.w_dist * distortion_loss(out["weights"], out["s"])
-        if cfg.w_tv > 0 and hasattr(m.field, "tv_loss"):
-            loss = loss + cfg.w_tv * m.field.tv_loss()
-        if cfg.w_l1 > 0 and hasattr(m.field, "l1_loss"):
-            loss = loss + cfg.w_l1 * m.field.l1_loss()
+        loss = self._with_regularisers(
+            weight_e * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u, x, out
+        )
         if not torch.isfinite(loss):
             raise FloatingPointError(f"loss became {float(loss.detach())} at step {self.step}")
         self.opt.zero_grad(set_to_none=True)
@@ -442,6 +418,54 @@ class Trainer:
             for k, v in (("loss", loss), ("L_e", l_e), ("L_c", l_c), ("L_u", l_u))
         }
         return self.last
+
+    def _follow_schedule(self, g: torch.Generator) -> None:
+        """What the step number asks for before the batch: a fresh occupancy grid every
+        occupancy_every steps from occupancy_start, the TensoRF grid's next resolution (a fresh
+        optimiser: new parameter shapes), and the learning rate of this point of the run."""
+        cfg, m = self.cfg, self.model
+        if (
+            cfg.occupancy_res
+            and self.step >= cfg.occupancy_start
+            and (self.step - cfg.occupancy_start) % cfg.occupancy_every == 0
+        ):
+            m.update_grid(g)
+        res = grid_resolution(cfg, self.step)
+        if cfg.field == "tensorf" and res != m.field.res:
+            m.field.upsample(res)
+            self.opt = make_optimizer(cfg, m)
+        set_lr(self.opt, cfg, progress(cfg, self.step, self.elapsed))
+
+    def _event_sample_weights(self, b) -> torch.Tensor | None:
+        """L_e's per-sample weights, (n,) on the device, the product of those that are on (None:
+        all 1): the unbiased draw's, the swing weight, and the whole weight where a frame is
+        clipped when event_follows_level lowered it elsewhere."""
+        cfg, dev, w_e = self.cfg, self.device, None
+        if cfg.event_share_unbiased:
+            w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
+        if cfg.event_threshold_sigma > 0:
+            w_s = swing_weights(b.counts, b.event_total, cfg.event_threshold_sigma, self.theta)
+            w_e = w_s.to(dev) if w_e is None else w_e * w_s.to(dev)
+        if self.w_event < cfg.w_event:
+            whole = clipped_whole(b.target, b.channel, self.w_event / cfg.w_event).to(dev)
+            w_e = whole if w_e is None else w_e * whole
+        return w_e
+
+    def _with_regularisers(self, loss: torch.Tensor, x: torch.Tensor, out: dict) -> torch.Tensor:
+        """``loss`` plus each regulariser that is on, weighted: the CRF's shape prior over the
+        log exposures ``x`` this batch's frames reach, the distortion loss of the rays ``out``,
+        the field's total variation and L1."""
+        cfg, m = self.cfg, self.model
+        if cfg.w_crf_shape > 0:
+            lo, hi = float(x.detach().min()), float(x.detach().max())
+            loss = loss + cfg.w_crf_shape * crf_log_convexity(m.crf, lo, hi + 1e-3)
+        if self.w_dist > 0:
+            loss = loss + self.w_dist * distortion_loss(out["weights"], out["s"])
+        if cfg.w_tv > 0 and hasattr(m.field, "tv_loss"):
+            loss = loss + cfg.w_tv * m.field.tv_loss()
+        if cfg.w_l1 > 0 and hasattr(m.field, "l1_loss"):
+            loss = loss + cfg.w_l1 * m.field.l1_loss()
+        return loss
 
     # --- the loop ------------------------------------------------------------------------
     def fit(self, progress: bool = True, callback=None) -> dict:
