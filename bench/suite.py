@@ -249,6 +249,46 @@ def train_eval(
 
 
 def main() -> None:
+    args = _parse_args()
+    w, h, _ = SIZES[args.size]
+    budget = resolve_budget(args.size, args.steps, args.minutes)
+    torch.set_num_threads(2)
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory() as tmp:
+        rows, extra = _train_all(Path(tmp), args, w, h, budget)
+    wall = (time.monotonic() - t0) / 60
+    out = summarise(
+        rows,
+        extra,
+        args.size,
+        w,
+        h,
+        budget,
+        wall,
+        args.seeds,
+        args.scenes,
+        args.datasets,
+        args.methods,
+        args.set,
+    )
+    if args.write_docs:
+        tag = _tag(args.scenes, args.size, args.datasets, args.methods, args.set, budget)
+        (ROOT / "docs" / f"suite{tag}.json").write_text(to_json(out))
+        write_docs(out)
+    mean = out["mean"]
+    ours = mean.get("ours", {}).get("nv_psnr", "n/a")
+    hdrn = mean.get("hdrnerf", {}).get("nv_psnr", "n/a")
+    lead = ours - hdrn if isinstance(ours, float) and isinstance(hdrn, float) else "n/a"
+    print(
+        f"RESULT ours_nv_psnr={_f(ours)} hdrnerf_nv_psnr={_f(hdrn)} lead_db={_f(lead)} "
+        f"crf_rms={_f(mean.get('ours', {}).get('crf_rms', 'n/a'), 4)} wall_min={wall:.1f}"
+    )
+
+
+def _parse_args() -> argparse.Namespace:
+    """The command line, checked (a bad value ends in argparse's one-line error): scenes,
+    datasets and methods become tuples, the --set items a dict ``settings``, and methods gains
+    the candidate when there are settings."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", choices=sorted(SIZES), default="quick")
     ap.add_argument(
@@ -295,69 +335,55 @@ def main() -> None:
             f"--scenes: {', '.join(unknown) or 'none given'} is not a built-in scene; use "
             f"{', '.join((*SCENES, *HELD_OUT))}."
         )
-    datasets = _subset(ap, "--datasets", args.datasets, DATASETS)
+    args.scenes = scenes
+    args.datasets = _subset(ap, "--datasets", args.datasets, DATASETS)
     methods = _subset(ap, "--methods", args.methods, tuple(METHODS))
     try:
-        settings = parse_settings(args.set)
+        args.settings = parse_settings(args.set)
     except EvhdrError as exc:
         ap.error(str(exc))
-    if settings and "ours" not in methods:
+    if args.settings and "ours" not in methods:
         ap.error(f"--set: the {CANDIDATE} is measured against ours; keep ours in --methods.")
-    if settings:
-        methods = (*methods, CANDIDATE)
-    w, h, _ = SIZES[args.size]
-    budget = resolve_budget(args.size, args.steps, args.minutes)
-    torch.set_num_threads(2)
-    t0 = time.monotonic()
+    args.methods = (*methods, CANDIDATE) if args.settings else methods
+    return args
+
+
+def _train_all(tmp: Path, args, w: int, h: int, budget) -> tuple[list[dict], dict]:
+    """Every (seed, scene, dataset, method) run in ``tmp``, then per seed the two extra rows
+    (unless --no-extras): the rows, and the extras by kind ({"gamma5": [...],
+    "quarter_exposure": [...]}, the candidate's under its own key). Each run's figures are
+    printed as a JSON line when it ends."""
+    settings = args.settings
     rows, extra = [], {"gamma5": [], "quarter_exposure": []}
     e = SimConfig(preset="over-exposed").resolved()["exposure_us"]
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        for seed in range(args.seeds):
-            for scene in scenes:
-                for preset in datasets:
-                    for method in methods:
-                        sim = dict(scene=scene, preset=preset)
-                        if method == "hdrnerf":
-                            sim.update(alternate_exposure=2.0, alternate_period=2)
-                        key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
-                        ds, gt = _recorded(tmp / key, w, h, **sim)
-                        run = tmp / f"{key}-{method}-{seed}"
-                        r = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
-                        rows.append({"scene": scene, "dataset": preset, "method": method, **r})
-                        print(json.dumps(rows[-1]), flush=True)
-            if args.no_extras:
-                continue
-            first = scenes[0]
-            for method in ("ours", CANDIDATE) if settings else ("ours",):
-                ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
-                run = tmp / f"gamma5-{method}-{seed}"
-                g = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
-                ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
-                run = tmp / f"quarter-{method}-{seed}"
-                q = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
-                into = extra if method == "ours" else extra.setdefault(CANDIDATE, {})
-                into.setdefault("gamma5", []).append(g)
-                into.setdefault("quarter_exposure", []).append({**q, "exposure_us": e // 4})
-                print(
-                    json.dumps({"method": method, "gamma5": g, "quarter_exposure": q}), flush=True
-                )
-    wall = (time.monotonic() - t0) / 60
-    out = summarise(
-        rows, extra, args.size, w, h, budget, wall, args.seeds, scenes, datasets, methods, args.set
-    )
-    if args.write_docs:
-        tag = _tag(scenes, args.size, datasets, methods, args.set, budget)
-        (ROOT / "docs" / f"suite{tag}.json").write_text(to_json(out))
-        write_docs(out)
-    mean = out["mean"]
-    ours = mean.get("ours", {}).get("nv_psnr", "n/a")
-    hdrn = mean.get("hdrnerf", {}).get("nv_psnr", "n/a")
-    lead = ours - hdrn if isinstance(ours, float) and isinstance(hdrn, float) else "n/a"
-    print(
-        f"RESULT ours_nv_psnr={_f(ours)} hdrnerf_nv_psnr={_f(hdrn)} lead_db={_f(lead)} "
-        f"crf_rms={_f(mean.get('ours', {}).get('crf_rms', 'n/a'), 4)} wall_min={wall:.1f}"
-    )
+    for seed in range(args.seeds):
+        for scene in args.scenes:
+            for preset in args.datasets:
+                for method in args.methods:
+                    sim = dict(scene=scene, preset=preset)
+                    if method == "hdrnerf":
+                        sim.update(alternate_exposure=2.0, alternate_period=2)
+                    key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
+                    ds, gt = _recorded(tmp / key, w, h, **sim)
+                    run = tmp / f"{key}-{method}-{seed}"
+                    r = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
+                    rows.append({"scene": scene, "dataset": preset, "method": method, **r})
+                    print(json.dumps(rows[-1]), flush=True)
+        if args.no_extras:
+            continue
+        first = args.scenes[0]
+        for method in ("ours", CANDIDATE) if settings else ("ours",):
+            ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
+            run = tmp / f"gamma5-{method}-{seed}"
+            g = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
+            ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
+            run = tmp / f"quarter-{method}-{seed}"
+            q = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
+            into = extra if method == "ours" else extra.setdefault(CANDIDATE, {})
+            into.setdefault("gamma5", []).append(g)
+            into.setdefault("quarter_exposure", []).append({**q, "exposure_us": e // 4})
+            print(json.dumps({"method": method, "gamma5": g, "quarter_exposure": q}), flush=True)
+    return rows, extra
 
 
 def _subset(ap, flag: str, value: str, allowed: tuple[str, ...]) -> tuple[str, ...]:
