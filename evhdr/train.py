@@ -436,7 +436,7 @@ class Trainer:
             self.opt = make_optimizer(cfg, m)
         set_lr(self.opt, cfg, progress(cfg, self.step, self.elapsed))
 
-    def _event_sample_weights(self, b) -> torch.Tensor | None:
+    def _event_sample_weights(self, b: Batch) -> torch.Tensor | None:
         """L_e's per-sample weights, (n,) on the device, the product of those that are on (None:
         all 1): the unbiased draw's, the swing weight, and the whole weight where a frame is
         clipped when event_follows_level lowered it elsewhere."""
