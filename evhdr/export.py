@@ -55,7 +55,9 @@ def load_run(folder: str | Path, dataset: str | Path | None = None) -> Run:
             f"{folder}: no trained run here (no {CHECKPOINT}); train with `evhdr train` first."
         )
     state = read_checkpoint(ck)
-    cfg = TrainConfig(**state["config"])
+    # a run saved before event_reading_learned existed (session 47) read the counts plainly;
+    # without this the default (learned, since session 50) would ask for weights it lacks
+    cfg = TrainConfig(**{"event_reading_learned": False, **state["config"]})
     data = load_dataset(dataset or state["dataset"])
     model = build_model(cfg, data)
     res = grid_resolution(cfg, max(state["step"] - 1, 0))  # as of the last step taken

@@ -612,3 +612,19 @@ def test_the_threshold_spread_weighs_l_e_only_where_pixels_swung(tiny_dataset, t
 
     assert l_e(0.03, False, "a") == pytest.approx(l_e(0.0, False, "b"), rel=1e-6)
     assert l_e(0.03, True, "c") != pytest.approx(l_e(0.0, True, "d"), rel=1e-3)
+
+
+def test_a_run_saved_before_the_learned_reading_still_loads(full_run, tmp_path):
+    # its config has no event_reading_learned and its weights no reading: it read the counts
+    # plainly, so it loads as such rather than as today's default, which would want the weights
+    _, out = full_run
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    state["config"] = {
+        k: v for k, v in state["config"].items() if not k.startswith("event_reading")
+    }
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("reading.")}
+    old = tmp_path / "old"
+    old.mkdir()
+    torch.save(state, old / "checkpoint.pt")
+    run = load_run(old)
+    assert run.model.reading is None and not run.cfg.event_reading_learned
