@@ -347,13 +347,21 @@ class Trainer:
         os.replace(tmp, self.out / CHECKPOINT)
         return self.out / CHECKPOINT
 
-    def load(self, path: Path) -> None:
-        state = read_checkpoint(path, self.device)
+    def load(self, path: Path, state: dict | None = None) -> None:
+        """Continue from the checkpoint at ``path`` (``state``: its contents, when already read)."""
+        state = read_checkpoint(path, self.device) if state is None else state
         res = grid_resolution(self.cfg, max(state["step"] - 1, 0))  # as of the last step taken
         if self.cfg.field == "tensorf" and res != self.model.field.res:
             self.model.field.upsample(res)
             self.opt = make_optimizer(self.cfg, self.model)
-        self.model.load_state_dict(state["model"])
+        try:
+            self.model.load_state_dict(state["model"])
+        except RuntimeError as e:  # missing / unexpected / misshapen weights
+            raise EvhdrError(
+                f"{path}: its weights do not fit the model these training settings build "
+                f"({_first_line(e)}); resume with the run's own settings "
+                f"({self.out / 'config.yaml'}) or start a new run in another --out."
+            ) from None
         self.opt.load_state_dict(state["opt"])
         self.step, self.elapsed = state["step"], state["elapsed"]
         self.model.grid.occupied = state["grid"].to(self.device)
@@ -562,15 +570,34 @@ def train(
     """Train (or resume) a run in ``out``; returns the trainer holding the model."""
     if note := cfg.schedule_warning():
         print(f"warning: {note}")
-    t = Trainer(dataset, out, cfg)
     ck = Path(out) / CHECKPOINT
     if resume:
         if not ck.exists():
             raise EvhdrError(f"{ck}: nothing to resume; start without --resume.")
-        t.load(ck)
+        state = read_checkpoint(ck, pick_device(cfg.device))
+        cfg = as_trained(cfg, state["config"])
+        t = Trainer(dataset, out, cfg)
+        t.load(ck, state)
     elif ck.exists():
         raise EvhdrError(
             f"{out} already holds a run; pass --resume to continue it or choose another --out."
         )
+    else:
+        t = Trainer(dataset, out, cfg)
     t.fit(progress=progress, callback=callback)
     return t
+
+
+def as_trained(cfg: TrainConfig, saved: dict) -> TrainConfig:
+    """``cfg`` for continuing a run whose checkpoint holds the settings ``saved``: a run saved
+    before event_reading_learned existed (before session 47) read the counts plainly and has no
+    reading's weights, so it goes on so, whatever today's default."""
+    if "event_reading_learned" not in saved and cfg.event_reading_learned:
+        print("note: this run was trained with the plain event count; it continues with it")
+        return cfg.model_copy(update={"event_reading_learned": False})
+    return cfg
+
+
+def _first_line(e: Exception) -> str:
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    return " ".join(lines[:2])[:200]

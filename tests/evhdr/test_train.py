@@ -628,3 +628,35 @@ def test_a_run_saved_before_the_learned_reading_still_loads(full_run, tmp_path):
     torch.save(state, old / "checkpoint.pt")
     run = load_run(old)
     assert run.model.reading is None and not run.cfg.event_reading_learned
+
+
+def _plain_run_without_the_key(dataset, out):
+    """A run as trained before event_reading_learned existed: the plain count, and no such key
+    in its checkpoint's settings."""
+    train(dataset, out, tiny_config(iters=10, event_reading_learned=False), progress=False)
+    state = torch.load(out / "checkpoint.pt", weights_only=False)
+    state["config"] = {
+        k: v for k, v in state["config"].items() if not k.startswith("event_reading")
+    }
+    torch.save(state, out / "checkpoint.pt")
+
+
+def test_a_run_saved_before_the_learned_reading_resumes(tiny_dataset, tmp_path):
+    _plain_run_without_the_key(tiny_dataset["path"], tmp_path / "old")
+    t = train(
+        tiny_dataset["path"], tmp_path / "old", tiny_config(iters=14), resume=True, progress=False
+    )
+    assert t.step == 14 and t.model.reading is None and not t.cfg.event_reading_learned
+
+
+def test_resuming_with_settings_that_build_another_model_is_one_sentence(tiny_dataset, tmp_path):
+    out = tmp_path / "run"
+    train(
+        tiny_dataset["path"],
+        out,
+        tiny_config(iters=10, event_reading_learned=False),
+        progress=False,
+    )
+    cfg = tiny_config(iters=14, event_reading_learned=True)  # wants the reading's weights
+    with pytest.raises(EvhdrError, match=r"weights do not fit .* resume with the run's own"):
+        train(tiny_dataset["path"], out, cfg, resume=True, progress=False)
