@@ -49,50 +49,74 @@ def capture_cmd(
     ba_filter: str | None = typer.Option(None, help="davis: hardware BA filter window, e.g. 2ms"),
 ) -> None:
     """Record a DAVIS346C, replay a recording, or simulate one with ground truth."""
-    from capture.units import parse_duration_us, parse_resolution
-
     if device is Device.sim:
-        from capture.sim.config import SimConfig
-        from capture.sim.record import record_simulation
-
-        w, h = parse_resolution(resolution)
-        try:
-            cfg = SimConfig(
-                preset=preset,
-                scene=scene,
-                width=w,
-                height=h,
-                seed=seed,
-                crf=crf,
-                duration_s=parse_duration_us(duration or "2s") * 1e-6,
-                exposure_us=parse_duration_us(exposure, "exposure") if exposure else None,
-                hot_pixel_sites=hot_pixels,
-            )
-        except ValidationError as exc:
-            raise EvhdrError(_first_error(exc)) from None
-        sim, gt_dir = record_simulation(cfg, output, gt)
-        rec = sim.recording
-        typer.echo(
-            f"wrote {output}: {rec.n_frames} frames, {len(rec.events)} events; "
-            f"ground truth in {gt_dir}"
-        )
-        return
-    if device is Device.replay:
+        sim = dict(preset=preset, scene=scene, board=board, seed=seed, crf=crf)
+        _simulate(output, gt, duration, exposure, resolution, hot_pixels, sim)
+    elif device is Device.replay:
         from capture.live import replay_to_file
 
         if input is None:
             raise EvhdrError("--device replay needs --input RECORDING.aedat4.")
         replay_to_file(input, output, start, duration, realtime=realtime)
-        return
+    else:
+        davis = dict(color_mode=color_mode, imu=imu)
+        _record_davis(output, duration, serial, exposure, frame_interval, ba_filter, davis)
+
+
+def _simulate(
+    output: Path,
+    gt: Path | None,
+    duration: str | None,
+    exposure: str | None,
+    resolution: str,
+    hot_pixels: int,
+    sim: dict,
+) -> None:
+    """``capture --device sim``: the options as a SimConfig (``sim``: those passed as they
+    are), then the recording and its ground truth."""
+    from capture.sim.config import SimConfig
+    from capture.sim.record import record_simulation
+    from capture.units import parse_duration_us, parse_resolution
+
+    w, h = parse_resolution(resolution)
+    try:
+        cfg = SimConfig(
+            width=w,
+            height=h,
+            duration_s=parse_duration_us(duration or "2s") * 1e-6,
+            exposure_us=parse_duration_us(exposure, "exposure") if exposure else None,
+            hot_pixel_sites=hot_pixels,
+            **sim,
+        )
+    except ValidationError as exc:
+        raise EvhdrError(_first_error(exc)) from None
+    result, gt_dir = record_simulation(cfg, output, gt)
+    rec = result.recording
+    typer.echo(
+        f"wrote {output}: {rec.n_frames} frames, {len(rec.events)} events; ground truth in {gt_dir}"
+    )
+
+
+def _record_davis(
+    output: Path,
+    duration: str | None,
+    serial: str | None,
+    exposure: str | None,
+    frame_interval: str,
+    ba_filter: str | None,
+    davis: dict,
+) -> None:
+    """``capture --device davis``: the options as CaptureSettings (``davis``: those passed as
+    they are), then the capture."""
     from capture.davis import CaptureSettings, capture_davis
+    from capture.units import parse_duration_us
 
     try:
         settings = CaptureSettings(
             exposure_us=parse_duration_us(exposure or "10ms", "exposure"),
             frame_interval_us=parse_duration_us(frame_interval, "frame interval"),
-            color_mode=color_mode,
-            imu=imu,
             ba_filter_us=parse_duration_us(ba_filter, "BA filter") if ba_filter else None,
+            **davis,
         )
     except ValidationError as exc:
         raise EvhdrError(_first_error(exc)) from None

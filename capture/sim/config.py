@@ -7,6 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
+from capture.errors import EvhdrError
 from capture.sim.scene import BUILT_IN
 
 PRESETS = ("over-exposed", "blur", "under-exposed", "none")
@@ -82,6 +83,17 @@ class SimConfig(BaseModel):
     def _scene(cls, v: str) -> str:
         if v not in BUILT_IN:
             raise ValueError(f"no built-in scene {v!r}; use one of {', '.join(BUILT_IN)}")
+        return v
+
+    @field_validator("board")
+    @classmethod
+    def _board(cls, v: str) -> str:
+        from calibrate.board import BoardSpec  # its sentence for a spec it cannot read
+
+        try:
+            BoardSpec.parse(v)
+        except EvhdrError as e:
+            raise ValueError(str(e).removesuffix(".")) from None
         return v
 
     @field_validator("hot_pixel_sites")

@@ -91,3 +91,27 @@ def test_a_negative_hot_pixel_count_is_one_sentence_and_writes_nothing(tmp_path)
     assert res.exit_code == 1 and "Traceback" not in res.output
     assert "--hot-pixels: at most 48 hot-pixel sites fit in 48 x 36" in res.output
     assert not out.exists() and not (tmp_path / "x_gt").exists()
+
+
+def test_the_simulated_board_is_the_one_named_by_board(tmp_path):
+    from capture.aedat4 import read_aedat4
+
+    def frames(name: str, *board: str):
+        out = tmp_path / f"{name}.aedat4"
+        args = ["capture", "--device", "sim", "--output", str(out), "--resolution", "64x48"]
+        args += ["--scene", "calibration-board", "--duration", "100ms", *board]
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, res.output
+        return read_aedat4(out).frames.astype(int)
+
+    default = frames("default")
+    assert (frames("same", "--board", "charuco:7x5:40mm:30mm:DICT_5X5_100") == default).all()
+    other = frames("other", "--board", "chessboard:9x6:25mm")
+    assert abs(other - default).mean() > 1.0  # another pattern on the wall, not the default
+    res = runner.invoke(
+        app,
+        ["capture", "--device", "sim", "--output", str(tmp_path / "x.aedat4"), "--board", "9x6"],
+    )
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert res.output.startswith("error: --board: board '9x6': write charuco:COLSxROWS")
+    assert not (tmp_path / "x.aedat4").exists()
