@@ -150,7 +150,7 @@ def estimate_poses(
     c2w = np.stack([reg[t] for t in ts])
     if not deblur:  # a deblurred frame shows its exposure start already
         c2w = _at_exposure_start(ts, c2w, exposure_of)
-    depth_range = _depth_range(model, reg, names)
+    depth_range = _depth_range(model, reg)
     model_dir = tmp / "sparse" / "model"
     model_dir.mkdir()
     model.write(model_dir)
@@ -350,7 +350,7 @@ def _feature_counts(db: Path, names: dict[str, int]) -> dict[int, int]:
     return {names[n]: int(r) for n, r in rows if n in names}
 
 
-def _depth_range(model, reg: dict, names: dict) -> list[float]:
+def _depth_range(model, reg: dict) -> list[float]:
     """Ray distances covering the sparse points seen by the registered cameras (1st-99th
     percentile, widened by 0.8 / 1.25)."""
     pts = np.array([p.xyz for p in model.points3D.values()])
