@@ -21,7 +21,14 @@ from evhdr.data import TrainData, load_dataset
 from evhdr.metrics import mu_law
 from evhdr.model import EvHDRModel
 from evhdr.rays import image_rays, scale_intrinsics
-from evhdr.train import CHECKPOINT, build_model, grid_resolution, pick_device, read_checkpoint
+from evhdr.train import (
+    CHECKPOINT,
+    as_trained,
+    build_model,
+    grid_resolution,
+    pick_device,
+    read_checkpoint,
+)
 
 
 @dataclass
@@ -55,9 +62,7 @@ def load_run(folder: str | Path, dataset: str | Path | None = None) -> Run:
             f"{folder}: no trained run here (no {CHECKPOINT}); train with `evhdr train` first."
         )
     state = read_checkpoint(ck)
-    # a run saved before event_reading_learned existed (session 47) read the counts plainly;
-    # without this the default (learned, since session 50) would ask for weights it lacks
-    cfg = TrainConfig(**{"event_reading_learned": False, **state["config"]})
+    cfg = as_trained(TrainConfig(**state["config"]), state["config"])
     data = load_dataset(dataset or state["dataset"])
     model = build_model(cfg, data)
     res = grid_resolution(cfg, max(state["step"] - 1, 0))  # as of the last step taken

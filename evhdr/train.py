@@ -575,7 +575,9 @@ def train(
         if not ck.exists():
             raise EvhdrError(f"{ck}: nothing to resume; start without --resume.")
         state = read_checkpoint(ck, pick_device(cfg.device))
-        cfg = as_trained(cfg, state["config"])
+        asked, cfg = cfg, as_trained(cfg, state["config"])
+        if cfg.event_reading_learned != asked.event_reading_learned:
+            print("note: this run was trained with the plain event count; it continues with it")
         t = Trainer(dataset, out, cfg)
         t.load(ck, state)
     elif ck.exists():
@@ -589,11 +591,11 @@ def train(
 
 
 def as_trained(cfg: TrainConfig, saved: dict) -> TrainConfig:
-    """``cfg`` for continuing a run whose checkpoint holds the settings ``saved``: a run saved
-    before event_reading_learned existed (before session 47) read the counts plainly and has no
-    reading's weights, so it goes on so, whatever today's default."""
+    """``cfg`` for a run whose checkpoint holds the settings ``saved`` (resumed, or loaded with
+    ``cfg`` built from ``saved``): a run saved before event_reading_learned existed (before
+    session 47) read the counts plainly and has no reading's weights, so it is read so,
+    whatever today's default."""
     if "event_reading_learned" not in saved and cfg.event_reading_learned:
-        print("note: this run was trained with the plain event count; it continues with it")
         return cfg.model_copy(update={"event_reading_learned": False})
     return cfg
 
