@@ -1,7 +1,7 @@
 """Benchmark suite (issue 8): the paper's three kinds of data, its baselines, our evaluation.
 
     .venv/bin/python bench/suite.py [--size quick|full] [--steps N] [--minutes M] [--seeds N]
-                                    [--scenes desk,studio] [--datasets blur,...]
+                                    [--first-seed K] [--scenes desk,studio] [--datasets blur,...]
                                     [--methods ours,hdrnerf,...] [--no-extras] [--write-docs]
 
 For each dataset (over-exposed, blur, under-exposed) of each scene (default desk and studio, the
@@ -27,7 +27,9 @@ Evaluation is `evhdr eval`'s (evhdr/evaluate.py): HDR-NeRF protocol after one gl
 extra rows: the learned CRF on a gamma-1/5 recording, and the first scene recorded at two
 exposures 4x apart (consistency). Every training runs once per seed (``--seeds``, default 2: a
 one-minute run's figure moves by 1-2 dB with the seed alone, so one seed cannot tell a change
-from luck); the recordings are the same for every seed. Tables give the mean over scenes and
+from luck; ``--first-seed K`` starts them at K, so that a later seed can be added to a run
+already in the docs without training the first again); the recordings are the same for every
+seed. Tables give the mean over scenes and
 seeds, and the leads also per seed. ``--write-docs`` writes docs/suite.json and the suite's
 section of docs/benchmarks.md from the results (nothing typed by hand); another set of scenes
 gets its own JSON (docs/suite-gallery.json) and its own block, so the main table is left as it
@@ -270,9 +272,12 @@ def main() -> None:
         args.datasets,
         args.methods,
         args.set,
+        args.first_seed,
     )
     if args.write_docs:
-        tag = _tag(args.scenes, args.size, args.datasets, args.methods, args.set, budget)
+        tag = _tag(
+            args.scenes, args.size, args.datasets, args.methods, args.set, budget, args.first_seed
+        )
         (ROOT / "docs" / f"suite{tag}.json").write_text(to_json(out))
         write_docs(out)
     mean = out["mean"]
@@ -303,6 +308,13 @@ def _parse_args() -> argparse.Namespace:
     )
     ap.add_argument("--seeds", type=int, default=2, help="training seeds per method (0..N-1)")
     ap.add_argument(
+        "--first-seed",
+        type=int,
+        default=0,
+        help="the first training seed (seeds K..K+N-1; e.g. --first-seed 1 --seeds 1 adds seed 1 "
+        "to a one-seed run)",
+    )
+    ap.add_argument(
         "--scenes",
         default=",".join(SCENES),
         help=f"comma-separated built-in scenes (default {','.join(SCENES)}; held out: "
@@ -324,6 +336,8 @@ def _parse_args() -> argparse.Namespace:
     args = ap.parse_args()
     if args.seeds < 1:
         ap.error("--seeds: train on at least one seed (e.g. --seeds 2).")
+    if args.first_seed < 0:
+        ap.error("--first-seed: seeds count from 0 (e.g. --first-seed 1).")
     if args.steps is not None and args.steps < 1:
         ap.error("--steps: train for at least one step (e.g. --steps 400).")
     if args.minutes is not None and not args.minutes > 0:
@@ -356,7 +370,7 @@ def _train_all(tmp: Path, args, w: int, h: int, budget) -> tuple[list[dict], dic
     settings = args.settings
     rows, extra = [], {"gamma5": [], "quarter_exposure": []}
     e = SimConfig(preset="over-exposed").resolved()["exposure_us"]
-    for seed in range(args.seeds):
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
         for scene in args.scenes:
             for preset in args.datasets:
                 for method in args.methods:
@@ -424,11 +438,13 @@ def _tag(
     methods=tuple(METHODS),
     settings=(),
     budget: tuple[int | None, float | None] = (None, None),
+    first_seed: int = 0,
 ) -> str:
     """'' for the default scenes, size, budget and sets, else '-' and the names that differ:
     the JSON's and the doc block's name (e.g. '-gallery', '-full-desk-ours-hdrnerf'; a budget
     the command names, '-1200steps' or '-4min', so a run at another budget keeps its own block;
-    with --set, '-set-' and the settings' names)."""
+    with --set, '-set-' and the settings' names; seeds from K > 0, '-first-seedK', so that a
+    later seed does not replace the block of the first)."""
     parts = [size] if size != "quick" else []
     steps, minutes = budget
     if _names_steps(size, steps, minutes):
@@ -439,6 +455,8 @@ def _tag(
         parts += picked
     if CANDIDATE in methods:
         parts += ["set", *(x.partition("=")[0] for x in settings)]
+    if first_seed:
+        parts.append(f"first-seed{first_seed}")
     return "".join("-" + p for p in parts)
 
 
@@ -464,8 +482,10 @@ def summarise(
     datasets=DATASETS,
     methods=tuple(METHODS),
     settings=(),
+    first_seed: int = 0,
 ) -> dict:
-    """The results as the JSON and the docs take them; ``budget`` = (steps, minutes) per run."""
+    """The results as the JSON and the docs take them; ``budget`` = (steps, minutes) per run;
+    the rows' seeds run from ``first_seed`` to ``first_seed + seeds - 1``."""
     keys = ("in_psnr", "in_ssim", "in_lpips", "nv_psnr", "nv_ssim", "nv_lpips", "ldr_psnr")
     keys += ("crf_rms", "nv_above_max", "steps", "train_s")
     table = {}
@@ -477,7 +497,8 @@ def summarise(
         m: {k: _mean([r.get(k) for r in rows if r["method"] == m]) for k in keys} for m in methods
     }
     steps, minutes = budget
-    flags = f" --steps {steps}" if _names_steps(size, steps, minutes) else ""
+    flags = f" --first-seed {first_seed}" if first_seed else ""
+    flags += f" --steps {steps}" if _names_steps(size, steps, minutes) else ""
     flags += f" --minutes {minutes}" if minutes else ""
     for flag, picked in _narrowed(scenes, datasets, methods):
         flags += f" --{flag} {','.join(picked)}"
@@ -500,6 +521,7 @@ def summarise(
             "minutes_per_method": minutes,
         },
         "seeds": seeds,
+        "first_seed": first_seed,
         "wall_min": round(wall, 1),
         "rows": rows,
         "table": table,
@@ -517,6 +539,12 @@ def lead_of(rows: list[dict], dataset: str, seed: int, of="ours", over="hdrnerf"
         return float(np.mean([r["nv_psnr"] for r in sel]))
 
     return nv(of) - nv(over)
+
+
+def seeds_of(out: dict) -> range:
+    """The training seeds a result holds (older JSON, without ``first_seed``: from 0)."""
+    first = out.get("first_seed", 0)
+    return range(first, first + out["seeds"])
 
 
 def _f(v, digits=2):
@@ -594,7 +622,7 @@ def _target_lines(out: dict) -> list[str]:
         line = f"- {d}: ours {_f(ours)} dB input {_f(t['ours']['in_psnr'])} dB (targets 29 / 30)"
         if "hdrnerf" in t:
             lead = ours - t["hdrnerf"]["nv_psnr"]
-            per_seed = ", ".join(f"{lead_of(out['rows'], d, k):+.2f}" for k in range(out["seeds"]))
+            per_seed = ", ".join(f"{lead_of(out['rows'], d, k):+.2f}" for k in seeds_of(out))
             line += (
                 f"; lead over HDR-NeRF-style {lead:+.2f} dB (target +{LEAD_TARGET[d]:.0f}; "
                 f"per seed {per_seed})"
@@ -609,7 +637,7 @@ def _target_lines(out: dict) -> list[str]:
         if CANDIDATE in t:
             moved = t[CANDIDATE]["nv_psnr"] - ours
             per_seed = ", ".join(
-                f"{lead_of(out['rows'], d, k, CANDIDATE, 'ours'):+.2f}" for k in range(out["seeds"])
+                f"{lead_of(out['rows'], d, k, CANDIDATE, 'ours'):+.2f}" for k in seeds_of(out)
             )
             steps = [t["ours"].get("steps", "n/a"), t[CANDIDATE].get("steps", "n/a")]
             line += (
@@ -663,14 +691,15 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
     s = out["size"]
     scenes, datasets, methods = _picked(out)
     budget = (s["steps_per_method"], s["minutes_per_method"])
-    tag = _tag(scenes, s["name"], datasets, methods, out.get("settings", ()), budget)
+    seeds = seeds_of(out)
+    tag = _tag(scenes, s["name"], datasets, methods, out.get("settings", ()), budget, seeds.start)
     mark = f"suite{tag}"
     lines = [
         f"<!-- {mark}:begin (generated by bench/suite.py --write-docs; do not edit) -->",
         f"Command: `{out['command']}`; machine: {out['machine']}; size `{s['name']}` "
         f"({s['width']} x {s['height']}, 35 frames, 18 training / 17 novel views), "
         f"{_budget_text(s)} (schedule: "
-        f"{SCHEDULE[s['name']] or 'the default'}), training seeds 0-{out['seeds'] - 1}; whole "
+        f"{SCHEDULE[s['name']] or 'the default'}), training seeds {seeds.start}-{seeds[-1]}; whole "
         f"suite {out['wall_min']} min. Figures: mean over the scene"
         f"{'s ' + ' and '.join(scenes) if len(scenes) > 1 else ' ' + scenes[0]} and the "
         "seeds; HDR = HDR-NeRF protocol after one global scale (raw figures in "

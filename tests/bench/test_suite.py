@@ -126,6 +126,36 @@ def test_a_run_at_another_budget_keeps_the_block_of_the_first(tmp_path):
     assert "### The suite, `--size quick --seeds 2 --steps 1200 --scenes gallery" in text
 
 
+def test_a_later_seed_alone_gets_its_own_block_and_its_own_leads(tmp_path):
+    """--first-seed 1 --seeds 1: the rows are seed 1's, so the per-seed leads and the block's
+    seed range must be seed 1's (not seed 0's, which is not there), and the block must not
+    replace the one-seed block of seed 0 run with the same flags."""
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    rows = _rows()
+    one = {"gamma5": [EXTRA["gamma5"][0]], "quarter_exposure": [EXTRA["quarter_exposure"][0]]}
+    later = {"gamma5": [EXTRA["gamma5"][1]], "quarter_exposure": [EXTRA["quarter_exposure"][1]]}
+    for seed, extra in ((0, one), (1, later)):
+        sel = [r for r in rows if r["seed"] == seed]
+        out = suite.summarise(sel, extra, "quick", 96, 72, (400, None), 30.0, 1, first_seed=seed)
+        suite.write_docs(out, doc)
+    text = doc.read_text()
+    assert (
+        out["command"] == "python bench/suite.py --size quick --seeds 1 --first-seed 1 --write-docs"
+    )
+    assert list(suite.seeds_of(out)) == [1]
+    assert text.count("<!-- suite:begin") == 1 and text.count("<!-- suite-first-seed1:begin") == 1
+    block = text[text.index("<!-- suite-first-seed1:begin") :]
+    assert "training seeds 1-1" in block and "raw figures in docs/suite-first-seed1.json" in block
+    # seed 1: ours 22.0 against HDR-NeRF-style's 21.5 (mean over the scenes)
+    assert "lead over HDR-NeRF-style +0.50 dB (target +10; per seed +0.50)" in block
+    # desk over-exposed ours at seed 1: 23.0 against the quarter exposure's 22.0
+    assert "difference 1.00 dB (target: within 1 dB; per seed 1.00)" in block
+    assert "per seed 0.0250)" in block
+    # an older JSON, without first_seed, counts its seeds from 0
+    assert list(suite.seeds_of({"seeds": 2})) == [0, 1]
+
+
 def test_a_subset_at_another_size_gets_its_own_block_with_only_its_rows(tmp_path):
     doc = tmp_path / "benchmarks.md"
     doc.write_text("# Benchmarks\n")
@@ -224,6 +254,7 @@ def test_the_table_shows_what_the_clip_hides_and_the_training_time(tmp_path):
             "--datasets: foggy is not one of over-exposed, blur, under-exposed.",
         ),
         (["--seeds", "0"], "--seeds: train on at least one seed (e.g. --seeds 2)."),
+        (["--first-seed", "-1"], "--first-seed: seeds count from 0 (e.g. --first-seed 1)."),
         (["--steps", "0"], "--steps: train for at least one step (e.g. --steps 400)."),
         (["--minutes", "-1"], "--minutes: give a budget above 0 minutes (e.g. --minutes 1)."),
         (
