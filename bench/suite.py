@@ -306,7 +306,12 @@ def _parse_args() -> argparse.Namespace:
         help="a wall-time budget per method instead of the steps (with --steps: whichever "
         "runs out first)",
     )
-    ap.add_argument("--seeds", type=int, default=2, help="training seeds per method (0..N-1)")
+    ap.add_argument(
+        "--seeds",
+        type=int,
+        default=2,
+        help="training seeds per method (0..N-1, or from --first-seed)",
+    )
     ap.add_argument(
         "--first-seed",
         type=int,
