@@ -376,4 +376,4 @@ def load_train_config(path: str | Path | None, **overrides) -> TrainConfig:
     try:
         return TrainConfig(**data)
     except ValidationError as exc:
-        raise EvhdrError(f"training setting {first_validation_error(exc)}.") from None
+        raise EvhdrError(f"training setting {first_validation_error(exc, TrainConfig)}.") from None

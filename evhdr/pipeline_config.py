@@ -130,5 +130,5 @@ def load_pipeline(path: str | Path, profile: str | None = None) -> PipelineConfi
     try:
         cfg = PipelineConfig(**data)
     except ValidationError as exc:
-        raise EvhdrError(f"{path}: {first_validation_error(exc)}.") from None
+        raise EvhdrError(f"{path}: {first_validation_error(exc, PipelineConfig)}.") from None
     return _resolve(cfg, path.parent.resolve())

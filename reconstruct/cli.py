@@ -40,7 +40,7 @@ def slice_cmd(
         dr = tuple(float(v) for v in depth_range.split(",")) if depth_range else None
         cfg = SliceConfig(theta=theta, pair_steps=steps, noise_filter=noise_filter, depth_range=dr)
     except ValidationError as exc:
-        raise EvhdrError(f"slice setting {first_validation_error(exc)}.") from None
+        raise EvhdrError(f"slice setting {first_validation_error(exc, SliceConfig)}.") from None
     except ValueError:
         raise EvhdrError(
             f"--pair-steps {pair_steps!r} / --depth-range {depth_range!r}: give integers like "

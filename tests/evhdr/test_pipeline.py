@@ -222,7 +222,7 @@ def test_the_quick_profile_fits_its_schedule_to_its_steps():
     [
         (None, "no such pipeline file"),
         (": : :\n", "not valid YAML"),
-        ("name: x\ntrain: {iterz: 3}\n", "train.iterz: Extra inputs are not permitted"),
+        ("name: x\ntrain: {iterz: 3}\n", "train.iterz: no such setting; the nearest is iters."),
         ("name: x\nsource: {kind: sim, sim: {width: -3}}\n", "source.sim.width: Input should be"),
         ("name: x\nsource: {kind: recording}\n", "source.recording: give the .aedat4"),
     ],
