@@ -1,5 +1,12 @@
 """The one exception type a user can cause; the CLI prints its message and exits non-zero."""
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # for the hints only
+    from pydantic import BaseModel, ValidationError
+
 
 class EvhdrError(Exception):
     """A problem with the user's input or environment, worded as one sentence that names the
@@ -23,7 +30,7 @@ def user_errors(fn):
     return wrapper
 
 
-def first_validation_error(exc, model=None) -> str:
+def first_validation_error(exc: ValidationError, model: type[BaseModel] | None = None) -> str:
     """A pydantic ValidationError as 'field.path: what is allowed' (its first error). Given the
     validated model class, a key that is not a setting says so, with the nearest setting's name
     or else where the settings are listed, instead of pydantic's 'Extra inputs are not
@@ -36,7 +43,7 @@ def first_validation_error(exc, model=None) -> str:
     return f"{where}: {msg}"
 
 
-def _not_a_setting(model, loc: tuple) -> str | None:
+def _not_a_setting(model: type[BaseModel], loc: tuple) -> str | None:
     """'no such setting; the nearest is x' for loc's last key, looked up in the settings class
     that the keys before it lead to from model; None where they lead to no settings class."""
     import difflib
