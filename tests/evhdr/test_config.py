@@ -15,6 +15,14 @@ def test_an_out_of_range_setting_is_named(tmp_path):
         load_train_config(bad)
 
 
+def test_a_misspelt_setting_is_named_with_the_nearest_one(tmp_path):
+    bad = tmp_path / "train.yaml"
+    bad.write_text("iter: 5\n")
+    with pytest.raises(EvhdrError) as exc:
+        load_train_config(bad)
+    assert str(exc.value) == "training setting iter: no such setting; the nearest is iters."
+
+
 def test_a_missing_or_malformed_config_says_so(tmp_path):
     with pytest.raises(EvhdrError, match="no such training config"):
         load_train_config(tmp_path / "absent.yaml")
