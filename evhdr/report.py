@@ -128,6 +128,7 @@ def _events_html(ds: Path) -> list[str]:
         pairs = f["inter/pairs"][:]
         sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
         intra = f["intra/n_events"][:]
+        silent = f.attrs.get("clipped_silent_share")  # datasets sliced before session 62 lack it
     steps = pairs[:, 1] - pairs[:, 0]
     # the longer windows overlap the shortest: one row per window (none for one frame)
     short = steps == (steps.min() if len(steps) else 0)
@@ -142,9 +143,15 @@ def _events_html(ds: Path) -> list[str]:
         windows += f"{int(short.sum())} shortest below"
     else:
         windows = "0 inter-frame pairs (a single frame has no window between frames)"
+    clipped = ""
+    if silent is not None:
+        clipped = (
+            f"<p>pixels clipped in every frame that send no event: {float(silent):.1%} (their "
+            "HDR is only a lower bound, the clip)</p>"
+        )
     return [
         "<h2>Events per window</h2><p>intra-exposure events per frame: "
-        f"median {int(np.median(intra))}, max {int(intra.max())}; {windows}</p>"
+        f"median {int(np.median(intra))}, max {int(intra.max())}; {windows}</p>{clipped}"
         f"<table><tr><th>pair</th><th>sum |count|</th></tr>{rows}</table>"
     ]
 

@@ -26,6 +26,13 @@ from reconstruct.slicing import consecutive_counts, exposure_blur, last_events, 
 # written under another.
 FORMAT_VERSION = 2
 
+# A frame value at or above this share of the full scale counts as clipped (training's
+# evhdr.train.SATURATED on the 0-1 scale). Where at least CLIPPED_SILENT_WARN of the valid
+# pixels are clipped in every frame and send no event, slicing warns: nothing in the recording
+# says how far above the clip their radiance lies, so the field renders them at the clip.
+CLIP_LEVEL = 0.98
+CLIPPED_SILENT_WARN = 0.01
+
 
 @dataclass
 class SliceResult:
@@ -127,6 +134,13 @@ def build_dataset(
     chan = channel_map(w, h, rec.pixel_arrangement)
     mask = ~hot_pixel_mask(events, w, h, cfg.hot_pixel_sigmas)
     frames = rec.frames_rgb()[idx]
+    silent = clipped_silent_share(frames, cons_total, chan, mask)
+    if silent >= CLIPPED_SILENT_WARN:
+        warnings.append(
+            f"{silent:.1%} of the pixels are clipped in every frame and send no event, so "
+            "their HDR is only a lower bound (the clip); record with a shorter exposure to "
+            "see them"
+        )
     if cam.distorted and cfg.undistort:
         frames, counts, totals, eexp, chan, mask, ages, polarity = _undistort(
             cam, frames, counts, totals, eexp, chan, mask, ages, polarity
@@ -151,8 +165,25 @@ def build_dataset(
         event_age_us=ages,
         last_polarity=polarity,
     )
-    _write(out, slices, cam, depth_range, _attrs(rec, recording, cfg, warnings, len(events)))
+    attrs = _attrs(rec, recording, cfg, warnings, len(events))
+    _write(out, slices, cam, depth_range, {**attrs, "clipped_silent_share": silent})
     return SliceResult(out, len(idx), len(pairs), warnings)
+
+
+def clipped_silent_share(
+    frames: np.ndarray, totals: np.ndarray, channel: np.ndarray, valid: np.ndarray
+) -> float:
+    """Share (0-1) of the ``valid`` pixels [H, W] whose own Bayer ``channel`` [H, W] (0 R, 1 G,
+    2 B) is clipped (CLIP_LEVEL of the full scale or more) in every one of the ``frames``
+    [N, H, W, 3] (integer codes, or floats in 0-1) and that send no event between the first and
+    the last: ``totals`` [N-1, H, W] the events of either polarity between consecutive frames.
+    Such a pixel's radiance is known only to lie above the clip."""
+    full = np.iinfo(frames.dtype).max if np.issubdtype(frames.dtype, np.integer) else 1.0
+    own = np.take_along_axis(frames, channel[None, :, :, None], -1)[..., 0]  # [N, H, W]
+    clipped = (own >= CLIP_LEVEL * full).all(0)
+    silent = (totals == 0).all(0) if len(totals) else np.ones_like(clipped)
+    n = int(valid.sum())
+    return float((clipped & silent & valid).sum() / n) if n else 0.0
 
 
 def _inter_frame(

@@ -5,6 +5,7 @@ import json
 import os
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import yaml
@@ -82,6 +83,10 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     info = json.loads((run / "train" / "manifest.json").read_text())["info"]
     assert summary["w_dist"] == info["w_dist"] > 0
     assert f"<th>distortion weight used</th><td>{info['w_dist']:.3g}</td>" in html
+    # the share of pixels whose HDR is only a lower bound (clipped throughout, silent)
+    with h5py.File(run / "slice" / "dataset.h5") as f:
+        silent = float(f.attrs["clipped_silent_share"])
+    assert f"clipped in every frame that send no event: {silent:.1%}" in html
     assert "HDR PSNR (test views)" in output
     assert not list(run.glob(".*.partial"))
 
@@ -171,8 +176,6 @@ def test_wrong_key_names_the_field(tmp_path):
 
 def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
     """One frame: no inter-frame window at all; the report says so instead of failing."""
-    import h5py
-
     from evhdr.report import write_report
 
     (tmp_path / "slice").mkdir()
@@ -183,6 +186,7 @@ def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
     (tmp_path / "report").mkdir()
     html = write_report(tmp_path, tmp_path / "report").read_text()
     assert "0 inter-frame pairs" in html and "median 7" in html
+    assert "clipped in every frame" not in html  # sliced before the share was recorded
 
 
 def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():

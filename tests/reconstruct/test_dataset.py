@@ -12,7 +12,7 @@ from capture.sim.events import LOG_EPS
 from capture.sim.record import record_simulation
 from evhdr.cli import app
 from reconstruct.config import SliceConfig
-from reconstruct.dataset import build_dataset
+from reconstruct.dataset import build_dataset, clipped_silent_share
 
 
 @pytest.fixture(scope="module")
@@ -161,6 +161,71 @@ def test_resolution_mismatch_rejected(small_sim, tmp_path):
     bad.write_text(json.dumps(tr))
     with pytest.raises(EvhdrError, match="camera is 100x72"):
         build_dataset(small_sim["path"], bad, tmp_path / "x.h5")
+
+
+def test_clipped_silent_share_counts_pixels_clipped_on_their_channel_and_silent():
+    # one RGGB row pair, 3 frames: a pixel counts when its own channel is clipped in every
+    # frame and it sends no event between the first frame and the last
+    chan = np.array([[0, 1, 0, 1], [1, 2, 1, 2]])
+    frames = np.zeros((3, 2, 4, 3), np.uint8)
+    frames[:, 0, 0, 0] = 255  # R clipped throughout, silent: counts
+    frames[:, 0, 1, 1] = 250  # G at 250 of 255 (0.98 or more) throughout, silent: counts
+    frames[:, 0, 3, 1] = 255  # G clipped throughout, but one event in the second window
+    frames[:, 1, 1, :2] = 255  # B pixel: R and G clipped, its own B at 200: does not count
+    frames[:, 1, 1, 2] = 200
+    frames[:2, 0, 2, 0] = 255  # R clipped in two frames of three: does not count
+    frames[:, 1, 0, 1] = 255  # G clipped throughout and silent, but not a valid pixel
+    totals = np.zeros((2, 2, 4), np.int32)
+    totals[1, 0, 3] = 1
+    valid = np.ones((2, 4), bool)
+    valid[1, 0] = False
+    assert clipped_silent_share(frames, totals, chan, valid) == pytest.approx(2 / 7)
+    # the same codes as 16 bits or as floats in 0-1
+    assert clipped_silent_share(frames.astype(np.uint16) * 257, totals, chan, valid) == (
+        pytest.approx(2 / 7)
+    )
+    assert clipped_silent_share(frames / 255.0, totals, chan, valid) == pytest.approx(2 / 7)
+    frames[:, 0, 1, 1] = 249  # just below 0.98 of 255
+    assert clipped_silent_share(frames, totals, chan, valid) == pytest.approx(1 / 7)
+
+
+def test_the_dataset_records_its_clipped_silent_share(dataset):
+    # the attribute is that of the file's own frames, channels, valid pixels and the events
+    # of its one-frame pairs (the recording is not undistorted: the arrays are the sliced ones)
+    with h5py.File(dataset) as f:
+        pairs = f["inter/pairs"][:]
+        step1 = np.flatnonzero(pairs[:, 1] - pairs[:, 0] == 1)
+        step1 = step1[np.argsort(pairs[step1, 0])]
+        want = clipped_silent_share(
+            f["frames/rgb"][:],
+            f["inter/event_total"][:][step1],
+            f["pixels/channel"][:],
+            f["pixels/valid"][:],
+        )
+        got = float(f.attrs["clipped_silent_share"])
+    assert len(step1) == len(pairs) // 2 + 1 and got == pytest.approx(want)
+
+
+def test_slice_warns_when_many_pixels_are_clipped_and_silent(small_sim, tmp_path, monkeypatch):
+    # the warning follows the share: below the level none, at or above it one that says why
+    # the HDR there is a lower bound and what to do
+    import reconstruct.dataset as ds
+
+    def run(level: float) -> tuple[float, list[str]]:
+        monkeypatch.setattr(ds, "CLIPPED_SILENT_WARN", level)
+        out = tmp_path / f"{level}.h5"
+        res = build_dataset(small_sim["path"], small_sim["gt"] / "transforms.json", out)
+        with h5py.File(out) as f:
+            return float(f.attrs["clipped_silent_share"]), res.warnings
+
+    share, warned = run(1.0)
+    assert not any("clipped in every frame" in w for w in warned)
+    assert 0 < share < 1  # the recording's saturated panel: some pixels are, not all
+    _, warned = run(share)
+    assert [w for w in warned if "clipped in every frame" in w] == [
+        f"{share:.1%} of the pixels are clipped in every frame and send no event, so their HDR "
+        "is only a lower bound (the clip); record with a shorter exposure to see them"
+    ]
 
 
 def test_slice_cli(small_sim, tmp_path):
