@@ -60,6 +60,7 @@ import suite  # noqa: E402  (bench/suite.py: a script beside this one)
 
 from capture.errors import first_validation_error  # noqa: E402
 from capture.exr import read_exr  # noqa: E402
+from capture.recording import own_channel  # noqa: E402
 from capture.sim.crf import apply_crf, normalised_exposure  # noqa: E402
 from capture.sim.events import LOG_EPS, log_intensity  # noqa: E402
 from capture.sim.simulate import Renderer, _scene, make_camera, make_trajectory  # noqa: E402
@@ -69,11 +70,6 @@ BLUR_RENDERS = 24  # renders over one exposure for the true blur factor
 # training on true counts (round(d / theta)): every sample alike, and the plain reading, as
 # a count within half a threshold of the change has no slack for a learned reading to model
 TRUE_COUNTS = {"event_threshold_sigma": 0.0, "event_reading_learned": False}
-
-
-def own_channel(rgb: np.ndarray, chan: np.ndarray) -> np.ndarray:
-    """H x W x 3 -> H x W: each pixel's own Bayer channel (chan H x W, 0 R, 1 G, 2 B)."""
-    return np.take_along_axis(rgb, chan[..., None], -1)[..., 0]
 
 
 def true_blur(cfg, ds: Path) -> np.ndarray:

@@ -53,6 +53,13 @@ def channel_map(width: int, height: int, arrangement: str = "RGGB") -> np.ndarra
     return bayer_channel(xs, ys, arrangement)
 
 
+def own_channel(rgb: np.ndarray, channel: np.ndarray) -> np.ndarray:
+    """[..., H, W, 3] -> [..., H, W]: each pixel's own Bayer channel (``channel`` [H, W], 0 R,
+    1 G, 2 B, as ``channel_map`` gives), for one image or a stack."""
+    idx = channel.reshape((1,) * (rgb.ndim - 3) + channel.shape + (1,))
+    return np.take_along_axis(rgb, idx, -1)[..., 0]
+
+
 @dataclass
 class Recording:
     """One camera's recording: frames, events, IMU samples and triggers."""

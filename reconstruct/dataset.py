@@ -16,7 +16,7 @@ from calibrate.camera import Camera, load_camera
 from calibrate.poses import PoseSet, load_poses
 from capture.aedat4 import read_aedat4
 from capture.errors import EvhdrError
-from capture.recording import Recording, channel_map
+from capture.recording import Recording, channel_map, own_channel
 from reconstruct.config import SliceConfig
 from reconstruct.filters import background_activity_filter, hot_pixel_mask, refractory_filter
 from reconstruct.slicing import consecutive_counts, exposure_blur, last_events, pair_counts
@@ -179,8 +179,7 @@ def clipped_silent_share(
     the last: ``totals`` [N-1, H, W] the events of either polarity between consecutive frames.
     Such a pixel's radiance is known only to lie above the clip."""
     full = np.iinfo(frames.dtype).max if np.issubdtype(frames.dtype, np.integer) else 1.0
-    own = np.take_along_axis(frames, channel[None, :, :, None], -1)[..., 0]  # [N, H, W]
-    clipped = (own >= CLIP_LEVEL * full).all(0)
+    clipped = (own_channel(frames, channel) >= CLIP_LEVEL * full).all(0)
     silent = (totals == 0).all(0) if len(totals) else np.ones_like(clipped)
     n = int(valid.sum())
     return float((clipped & silent & valid).sum() / n) if n else 0.0
