@@ -241,6 +241,7 @@ def train_eval(
         res[f"{tag}_psnr"], res[f"{tag}_psnr_raw"] = m["hdr_psnr"], m["hdr_psnr_raw"]
         res[f"{tag}_ssim"], res[f"{tag}_lpips"] = m["hdr_ssim"], m["hdr_lpips"]
         res[f"{tag}_above_max"] = r["above_max"]["share"]  # what the protocol's clip hides
+        res[f"{tag}_log_contrast"] = r["log_contrast"]  # 1: the truth's; below: squeezed
         if tag == "nv":
             if by_level:
                 res["nv_by_level"] = r["by_level"]

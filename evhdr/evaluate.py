@@ -29,6 +29,7 @@ from evhdr.metrics import (
     hdr_metrics,
     ldr_metrics,
     level_cells,
+    log_contrast,
 )
 
 # the CRF error is measured where a response table reads between 1 - CRF_TOP and CRF_TOP: beyond
@@ -105,6 +106,7 @@ def evaluate(
         "scale": global_scale,
         "by_level": error_by_level(pred_stack, gt_stack, global_scale),
         "above_max": above_max(pred_stack, gt_stack, global_scale),
+        "log_contrast": log_contrast(pred_stack, gt_stack),
         "alignment": {
             "scale": a["scale"],
             "rot_err_deg_max": float(a["rot_err_deg"].max()),
@@ -325,6 +327,11 @@ def to_markdown(res: dict) -> str:
             f"{100 * over['share']:.2f}% of the rendered values lie above their view's "
             f"ground-truth maximum (median {over['median_ratio']:.3g}x it, after the global "
             "scale): the protocol clips them to it, so the HDR figures do not charge that excess."
+        )
+    if np.isfinite(res.get("log_contrast", np.nan)):
+        lines.append(
+            f"Log contrast: {res['log_contrast']:.3f} (the slope of ln pred on ln gt; 1 = the "
+            "truth's, below 1 a squeezed field, which also makes the learned CRF too steep)."
         )
     if res.get("by_level"):
         lines += ["", _level_table(res["by_level"])]

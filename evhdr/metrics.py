@@ -72,6 +72,27 @@ def error_by_level(preds: np.ndarray, gts: np.ndarray, scale: float = 1.0) -> li
     return rows
 
 
+def log_contrast(preds: np.ndarray, gts: np.ndarray) -> float:
+    """The rendered log contrast against the truth's: views [V, H, W, 3] (linear) -> the
+    least-squares slope of ln pred on ln gt over the values both sides hold (> 0) whose ground
+    truth lies within its 1st-99th percentile (a stray pixel does not tilt it). Scale-free: 1
+    for a render right up to one global scale, below 1 for a squeezed field (which one exposure
+    cannot tell from a steeper CRF), above 1 for a stretched one; nan with fewer than two
+    distinct ground-truth values."""
+    p, g = preds.astype(np.float64).ravel(), gts.astype(np.float64).ravel()
+    ok = (p > 0) & (g > 0)
+    if not ok.any():
+        return float("nan")
+    lp, lg = np.log(p[ok]), np.log(g[ok])
+    lo, hi = np.percentile(lg, [1, 99])
+    keep = (lg >= lo) & (lg <= hi)
+    x, y = lg[keep], lp[keep]
+    var = float(np.var(x))
+    if var <= 0:
+        return float("nan")
+    return float(np.mean((x - x.mean()) * (y - y.mean())) / var)
+
+
 def above_max(preds: np.ndarray, gts: np.ndarray, scale: float = 1.0) -> dict:
     """What the protocol's clip hides: views [V, H, W, 3] (linear; preds times ``scale``) ->
     "share" (of the values rendered above their view's ground-truth maximum: the protocol

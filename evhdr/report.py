@@ -94,6 +94,8 @@ def _metrics_html(path: Path) -> list[str]:
                     f"{100 * a['share']:.2f}%, median {a['median_ratio']:.3g}x it",
                 )
             ]
+        if isinstance(m.get("log_contrast"), float):  # "nan" in the JSON: left out
+            rows += [("log contrast (ln pred on ln GT; 1 = the truth's)", m["log_contrast"])]
         rows += [(f"pose alignment {k}", v) for k, v in m["alignment"].items()]
         parts.append(
             "<h2>Metrics (HDR-NeRF protocol; hdr_psnr after one global scale, "

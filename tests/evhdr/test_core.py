@@ -18,7 +18,14 @@ from evhdr.losses import (
     frame_loss,
     unit_exposure_loss,
 )
-from evhdr.metrics import above_max, error_by_level, fit_scale, hdr_metrics, signed_ratio
+from evhdr.metrics import (
+    above_max,
+    error_by_level,
+    fit_scale,
+    hdr_metrics,
+    log_contrast,
+    signed_ratio,
+)
 from evhdr.rays import image_rays, pixel_rays, scale_intrinsics
 from evhdr.render import composite, composite_reference, distortion_loss
 
@@ -361,3 +368,20 @@ def test_above_max_reports_what_the_protocols_clip_hides():
     assert above_max(blown, gt, scale=1e-5)["share"] == 0.0  # after the scale, at the maximum
     gt[1] *= 4  # each view against its own maximum: view 1's lamp is 4x brighter
     assert above_max(blown, gt)["median_ratio"] == pytest.approx(np.median([1e5, 2.5e4]))
+
+
+def test_log_contrast_is_the_slope_of_ln_pred_on_ln_gt():
+    """A render right up to a scale reads 1; one whose log contrast is squeezed to 0.9 reads
+    0.9 whatever its scale; black pixels and a stray value beyond the 99th percentile do not
+    move it; a flat ground truth has no slope."""
+    rng = np.random.default_rng(0)
+    gt = np.exp(rng.uniform(-8, 0, (2, 16, 16, 3)))
+    assert log_contrast(7.0 * gt, gt) == pytest.approx(1.0)
+    squeezed = 3.0 * gt**0.9
+    assert log_contrast(squeezed, gt) == pytest.approx(0.9)
+    squeezed[0, 0, 0] = 0.0  # a black render: no log, left out
+    gt_stray = gt.copy()
+    gt_stray[1, 0, 0, 0] = 1e6  # one stray ground-truth value, rendered far too dark
+    squeezed[1, 0, 0, 0] = 1e-9
+    assert log_contrast(squeezed, gt_stray) == pytest.approx(0.9)
+    assert np.isnan(log_contrast(gt, np.ones_like(gt)))

@@ -94,6 +94,7 @@ def test_eval_recovers_a_known_similarity_and_perfect_figures(tiny_dataset):
     assert all(r["error"] == 0.0 for r in res["by_level"])
     assert all(r["log_ratio"] == 0.0 for r in res["by_level"] if r["pixels"] > 0)
     assert res["above_max"]["share"] == 0.0 and "above their view's" not in to_markdown(res)
+    assert abs(res["log_contrast"] - 1.0) < 1e-9 and "Log contrast: 1.000" in to_markdown(res)
     back = json.loads(to_json(res))  # strict JSON: inf written as a string
     assert back["mean"]["hdr_psnr"] == "inf"
     assert "inf" in to_markdown(res) and "Where the error sits" in to_markdown(res)

@@ -78,6 +78,7 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     # what the protocol's clip hides is on record, and in the report whenever there is any
     assert 0 <= metrics["above_max"]["share"] <= 1
     assert ("above the GT maximum" in html) == (metrics["above_max"]["share"] > 0)
+    assert np.isfinite(metrics["log_contrast"]) and "log contrast (ln pred on ln GT" in html
     # the distortion weight the run trained with (the level rule's choice) is on record
     summary = json.loads((run / "train" / "train_summary.json").read_text())
     info = json.loads((run / "train" / "manifest.json").read_text())["info"]
