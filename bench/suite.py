@@ -235,6 +235,8 @@ def train_eval(
     res = {"seed": seed, "steps": t.step, "train_s": round(t.elapsed, 1)}
     if t.model.reading is not None:
         res["event_reading"] = t.model.reading.summary()
+    if t.model.balance is not None:
+        res["polarity_balance"] = t.model.balance.summary()
     for views, tag in (("train", "in"), ("test", "nv")):
         r = evaluate(run, gt, views, exposures_s=[dt / 4, dt * 4])
         m = r["mean"]

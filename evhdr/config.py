@@ -125,6 +125,17 @@ class TrainConfig(BaseModel):
         "(sessions 47-49's start, which lost 5.4 dB on desk blur at 96x72 and 400 steps "
         "where this start loses 0.3; at 346x260 and 3000 steps 33.05 against 32.82)",
     )
+    event_polarity_balance: bool = Field(
+        True,
+        description="learn the ratio of the sensor's OFF contrast threshold to its ON one "
+        "(losses.PolarityBalance, their mean held at theta; reported in train_summary.json's "
+        "polarity_balance) and read a pair's events as theta (2 n_on - 2 r n_off) / (1 + r) "
+        "instead of theta (n_on - n_off): a DAVIS's biases set the two apart, and with one "
+        "threshold read for both a pixel swung up and back ends with a net count. Needs the "
+        "dataset's inter/event_total. Off -> on at the pipeline's size, a recording whose OFF "
+        "thresholds are 1.5x its ON ones: 25.32 -> 31.19 dB, CRF RMS 0.046 -> 0.021 (r learned "
+        "1.62); equal thresholds, seeds 0 and 1: 31.63 -> 31.61, 31.80 -> 31.97 (docs/settings.md)",
+    )
     event_anchor: bool = Field(
         False,
         description="render L_e's two rays not at the pair's exposure starts but at each pixel's "

@@ -90,6 +90,37 @@ class EventReading(nn.Module):
         return {"large_loss": a / self.theta, "small_slope": 1.0 - a / b}
 
 
+class PolarityBalance(nn.Module):
+    """The ratio r of a sensor's OFF contrast threshold to its ON one, learned with the field,
+    their mean held at theta (the scale the frames and theta fix): a pair's n_on ON and n_off
+    OFF events read theta (2 n_on - 2 r n_off) / (1 + r), not theta (n_on - n_off). A DAVIS's
+    biases set the two thresholds apart, and then a pixel swung up and back down ends with a
+    net count although its level is back where it was; the frames, and the static scene seen
+    from many poses, say how far apart. r starts at 1 (the plain count) and stays within
+    [1 / MAX_RATIO, MAX_RATIO]."""
+
+    MAX_RATIO = 4.0
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.raw = nn.Parameter(torch.zeros(()))  # ln r / ln MAX_RATIO = tanh(raw)
+
+    def ratio(self) -> torch.Tensor:
+        """r = the OFF threshold over the ON threshold."""
+        return torch.exp(math.log(self.MAX_RATIO) * torch.tanh(self.raw))
+
+    def forward(self, counts: torch.Tensor, total: torch.Tensor) -> torch.Tensor:
+        """counts [B] signed (n_on - n_off), total [B] n_on + n_off -> [B] the log change the
+        events read, in units of theta."""
+        r = self.ratio()
+        n_on, n_off = (total + counts) / 2, (total - counts) / 2
+        return 2 * (n_on - r * n_off) / (1 + r)
+
+    def summary(self) -> dict[str, float]:
+        """ "off_over_on": the learned r."""
+        return {"off_over_on": float(self.ratio().detach())}
+
+
 def frame_loss(
     pred_ldr: torch.Tensor, target_ldr: torch.Tensor, clip_level: float | None = None
 ) -> torch.Tensor:

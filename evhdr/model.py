@@ -38,11 +38,13 @@ class EvHDRModel(nn.Module):
         crf: CRF | None = None,
         occupancy_res: int = 64,
         reading: nn.Module | None = None,
+        balance: nn.Module | None = None,
     ) -> None:
         super().__init__()
         self.field = field
         self.crf = crf or CRF()
         self.reading = reading  # TrainConfig.event_reading_learned's losses.EventReading
+        self.balance = balance  # TrainConfig.event_polarity_balance's losses.PolarityBalance
         self.register_buffer("aabb", aabb.float())  # [2, 3] world
         self.near, self.far, self.n_samples = near, far, n_samples
         self.unit = far / REFERENCE_FAR  # world units per scene unit (densities are per scene unit)

@@ -21,7 +21,7 @@ from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
 from evhdr.crf import CRF, crf_log_convexity
 from evhdr.data import TrainData, frustum_aabb, load_dataset
-from evhdr.losses import EventReading, event_loss, frame_loss, unit_exposure_loss
+from evhdr.losses import EventReading, PolarityBalance, event_loss, frame_loss, unit_exposure_loss
 from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field
 from evhdr.rays import pixel_rays
 from evhdr.render import distortion_loss
@@ -47,8 +47,9 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
     reading = None
     if cfg.event_reading_learned:
         reading = EventReading(cfg.theta or data.theta, cfg.event_reading_start_slope)
+    balance = PolarityBalance() if cfg.event_polarity_balance and cfg.w_event > 0 else None
     occ = max(cfg.occupancy_res, 8)
-    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading)
+    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading, balance)
 
 
 def make_optimizer(cfg: TrainConfig, model: EvHDRModel) -> torch.optim.Optimizer:
@@ -203,12 +204,19 @@ def anchor_times(
     return torch.where((age >= 0) & (t >= first_us), t, start)
 
 
-def event_counts(b: Batch, polarity_offset: float) -> torch.Tensor:
-    """[B] the counts L_e reads: count + kappa x (p_j - p_i) (TrainConfig.event_polarity_offset),
-    the plain count where kappa is 0."""
+def event_counts(
+    b: Batch, polarity_offset: float, balance: PolarityBalance | None = None
+) -> torch.Tensor:
+    """[B] the counts L_e reads, in thresholds of mean theta: the signed count, its ON and OFF
+    events weighed by ``balance``'s thresholds (TrainConfig.event_polarity_balance), plus
+    kappa x (p_j - p_i) (TrainConfig.event_polarity_offset); the plain count without either."""
+    counts = b.counts
+    if balance is not None:
+        dev = balance.raw.device
+        counts = balance(counts.to(dev), b.event_total.to(dev))
     if polarity_offset == 0:
-        return b.counts
-    return b.counts + polarity_offset * b.polarity_step
+        return counts
+    return counts + polarity_offset * b.polarity_step.to(counts.device)
 
 
 def swing_weights(
@@ -308,6 +316,7 @@ class Trainer:
             (cfg.event_polarity_offset > 0, "last_polarity", "with event_polarity_offset 0"),
             (cfg.event_threshold_sigma > 0, "event_total", "with event_threshold_sigma 0"),
             (cfg.event_anchor, "event_age_us", "without event_anchor"),
+            (self.model.balance is not None, "event_total", "without event_polarity_balance"),
         )
         for on, field, without in needs:
             if on and getattr(self.data, field) is None:
@@ -402,7 +411,7 @@ class Trainer:
             lr_e[:n],
             lr_e[n:],
             b.channel.to(dev),
-            event_counts(b, cfg.event_polarity_offset).to(dev),
+            event_counts(b, cfg.event_polarity_offset, m.balance).to(dev),
             self.theta,
             cfg.event_expected,
             self._event_sample_weights(b),
@@ -524,6 +533,8 @@ class Trainer:
         summary.update(last)
         if self.model.reading is not None:  # TrainConfig.event_reading_learned
             summary["event_reading"] = self.model.reading.summary()
+        if self.model.balance is not None:  # TrainConfig.event_polarity_balance
+            summary["polarity_balance"] = self.model.balance.summary()
         (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
         return summary
 
@@ -594,9 +605,11 @@ def as_trained(cfg: TrainConfig, saved: dict) -> TrainConfig:
     """``cfg`` for a run whose checkpoint holds the settings ``saved`` (resumed, or loaded with
     ``cfg`` built from ``saved``): a run saved before event_reading_learned existed (before
     session 47) read the counts plainly and has no reading's weights, so it is read so,
-    whatever today's default."""
-    if "event_reading_learned" not in saved and cfg.event_reading_learned:
-        return cfg.model_copy(update={"event_reading_learned": False})
+    whatever today's default; one saved before event_polarity_balance (session 65) read both
+    polarities with one threshold, and is read so."""
+    for key in ("event_reading_learned", "event_polarity_balance"):
+        if key not in saved and getattr(cfg, key):
+            cfg = cfg.model_copy(update={key: False})
     return cfg
 
 

@@ -59,6 +59,14 @@ class SimConfig(BaseModel):
     )
     theta: float = Field(0.3, gt=0, description="mean contrast threshold (log units)")
     theta_sigma: float = Field(0.03, ge=0, description="per-pixel threshold spread (log units)")
+    theta_off_ratio: float = Field(
+        1.0,
+        ge=0.25,
+        le=4.0,
+        description="mean OFF threshold over mean ON threshold (their mean stays theta): a "
+        "DAVIS's bias settings set the two apart, so a rise and an equal fall send different "
+        "numbers of events",
+    )
     refractory_us: float = Field(
         100.0, ge=0, description="how long a pixel is blind after each event it sends, microseconds"
     )

@@ -2,7 +2,8 @@
 
 Each pixel fires on the log of its own RGGB channel. Between two renders the log intensity is
 taken as linear in time, so crossing times are interpolated inside the render interval. Every
-pixel has its own positive and negative contrast threshold, drawn once around theta. A pixel is
+pixel has its own positive and negative contrast threshold, drawn once around their means
+(theta on average; a sensor's biases can set the two apart, ``theta_off_ratio``). A pixel is
 refractory for ``refractory_us`` after each event it sends (the sensor holds the pixel in reset
 for that time): a crossing sooner than that after the pixel's last sent event is dropped, and
 its reference level still moves, as on the sensor. (Until session 44 the window ran from the
@@ -54,6 +55,7 @@ class EventGenerator:
         theta: float = 0.3,
         theta_sigma: float = 0.03,
         refractory_us: float = 100.0,
+        theta_off_ratio: float = 1.0,
     ) -> None:
         self.h, self.w = log0.shape
         n = log0.size
@@ -61,8 +63,13 @@ class EventGenerator:
         self.last = np.full(n, t0_us - 1e9)
         self.t = t0_us
         self.log = log0.ravel().copy()
-        self.cp = np.clip(rng.normal(theta, theta_sigma, n), 0.05, None)
-        self.cn = np.clip(rng.normal(theta, theta_sigma, n), 0.05, None)
+        # the ON and OFF thresholds' means: theta their mean, OFF / ON = theta_off_ratio
+        on, off = (
+            2 * theta / (1 + theta_off_ratio),
+            2 * theta * theta_off_ratio / (1 + theta_off_ratio),
+        )
+        self.cp = np.clip(rng.normal(on, theta_sigma, n), 0.05, None)
+        self.cn = np.clip(rng.normal(off, theta_sigma, n), 0.05, None)
         self.refractory = refractory_us
         self._chunks: list[np.ndarray] = []
 

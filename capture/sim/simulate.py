@@ -124,6 +124,7 @@ def simulate(cfg: SimConfig) -> Simulation:
         cfg.theta,
         cfg.theta_sigma,
         cfg.refractory_us,
+        cfg.theta_off_ratio,
     )
     for ts, tu in zip(times[1:], t_us[1:], strict=True):
         gen.step(tu, log_intensity(own_channel(render(float(ts)))))

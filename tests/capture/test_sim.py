@@ -59,6 +59,20 @@ def test_deterministic_for_a_seed():
     assert not np.array_equal(a.frames, c.frames)
 
 
+def test_the_off_threshold_can_be_set_apart_from_the_on_one():
+    """theta_off_ratio 2 (ON 0.2, OFF 0.4): the same rises and falls send more ON events for each
+    OFF event than with equal thresholds (more than 2x: a swing that crosses 0.2 but not 0.4
+    fires only ON events), and 0.5 fewer."""
+
+    def on_per_off(ratio: float) -> float:
+        cfg = SimConfig(width=32, height=24, duration_s=0.2, seed=5, theta_off_ratio=ratio)
+        p = simulate(cfg).recording.events["p"]
+        return float((p > 0).sum() / (p <= 0).sum())
+
+    even = on_per_off(1.0)
+    assert on_per_off(2.0) / even > 1.8 and on_per_off(0.5) / even < 1 / 1.8
+
+
 def test_radiance_spans_three_decades_and_saturates(small_sim):
     sim = small_sim["sim"]
     lo, hi = np.percentile(sim.hdr, [1, 99.9])

@@ -13,6 +13,7 @@ from capture.sim.events import EventGenerator
 from evhdr.crf import CRF, crf_log_convexity, log_convexity, monotonicity
 from evhdr.losses import (
     EventReading,
+    PolarityBalance,
     event_loss,
     expected_event_change,
     frame_loss,
@@ -267,6 +268,55 @@ def test_the_event_reading_learns_how_short_a_recording_reads():
     got = fit.summary()
     assert got["large_loss"] == pytest.approx(0.35, abs=0.03)
     assert got["small_slope"] == pytest.approx(0.2, abs=0.05)
+
+
+def test_the_polarity_balance_reads_a_swing_back_to_its_start_as_no_change():
+    """ON thresholds of 0.24 and OFF of 0.36 (a ratio of 1.5 around theta 0.3): a rise of 3 log
+    units sends 12 events and the fall back 8, a net +4 that the plain count reads as a change
+    of 1.2. At r = 1 the balance is the plain count; at r = 1.5 it reads the swing as 0."""
+    gen = EventGenerator(
+        np.zeros((1, 1)), 0.0, np.random.default_rng(0), 0.3, 0.0, 0.0, theta_off_ratio=1.5
+    )
+    gen.step(1000.0, np.full((1, 1), 3.0))
+    gen.step(2000.0, np.zeros((1, 1)))
+    p = gen.events()["p"].astype(np.int64)
+    counts, total = torch.tensor([float(p.sum())]), torch.tensor([float(len(p))])
+    assert (int((p > 0).sum()), int((p <= 0).sum())) == (12, 8)
+    b = PolarityBalance()
+    with torch.no_grad():
+        assert b.summary() == {"off_over_on": 1.0}
+        assert float(b(counts, total)) == pytest.approx(4.0)
+        b.raw.fill_(math.atanh(math.log(1.5) / math.log(PolarityBalance.MAX_RATIO)))
+        assert b.summary()["off_over_on"] == pytest.approx(1.5)
+        assert float(b(counts, total)) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_polarity_balance_learns_the_sensors_threshold_ratio():
+    """Pixels swung up and down by random amounts on a sensor whose OFF thresholds are 1.5x its
+    ON ones (references at random offsets): fitted through event_loss
+    to the change each pixel's reference level made (what its events measure; the reading's
+    shortfall at the ends is EventReading's to learn), the balance finds the ratio."""
+    n, theta = 20_000, 0.3
+    rng = np.random.default_rng(1)
+    gen = EventGenerator(np.zeros((1, n)), 0.0, rng, theta, 0.0, 0.0, theta_off_ratio=1.5)
+    start = rng.uniform(-0.3, 0.3, n)
+    gen.ref = start.copy()
+    up, down = rng.uniform(0, 2, n), rng.uniform(0, 2, n)
+    gen.step(1000.0, up[None])
+    gen.step(2000.0, (up - down)[None])
+    ev = gen.events()
+    counts = torch.from_numpy(np.bincount(ev["x"], ev["p"].astype(np.float64), n)).float()
+    total = torch.from_numpy(np.bincount(ev["x"], minlength=n)).float()
+    li, lj = torch.zeros(n, 3), torch.zeros(n, 3)
+    lj[:, 1] = torch.from_numpy(gen.ref - start).float()
+    ch = torch.ones(n, dtype=torch.long)
+    fit = PolarityBalance()
+    opt = torch.optim.Adam(fit.parameters(), lr=0.05)
+    for _ in range(300):
+        opt.zero_grad()
+        event_loss(li, lj, ch, fit(counts, total), theta).backward()
+        opt.step()
+    assert fit.summary()["off_over_on"] == pytest.approx(1.5, rel=0.01)
 
 
 def test_hdr_metrics_scale_fit_and_identity():

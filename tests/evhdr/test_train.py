@@ -532,6 +532,25 @@ def test_the_learned_event_reading_trains_and_comes_back_with_the_run(tiny_datas
     assert torch.equal(back, raw)
 
 
+def test_the_polarity_balance_trains_and_comes_back_with_the_run(tiny_dataset, tmp_path):
+    cfg = tiny_config(iters=30, batch_pixels=64, n_samples=16, event_warmup=(0, 1))
+    t = train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
+    raw = t.model.balance.raw.detach().cpu()
+    assert float(raw) != 0.0  # it moved from its start, equal thresholds
+    summary = json.loads((tmp_path / "r" / "train_summary.json").read_text())
+    assert summary["polarity_balance"] == pytest.approx(t.model.balance.summary())
+    assert torch.equal(load_run(tmp_path / "r").model.balance.raw.detach().cpu(), raw)
+    off = train(
+        tiny_dataset["path"],
+        tmp_path / "off",
+        cfg.model_copy(update={"event_polarity_balance": False}),
+        progress=False,
+    )
+    assert off.model.balance is None and "polarity_balance" not in json.loads(
+        (tmp_path / "off" / "train_summary.json").read_text()
+    )
+
+
 def test_a_run_shorter_than_its_schedule_is_warned(tiny_dataset, tmp_path, capsys):
     # the tiny schedule ends at step 120 (event_warmup): a 20-step run never reaches it
     train(tiny_dataset["path"], tmp_path / "short", tiny_config(iters=20), progress=False)
@@ -548,6 +567,7 @@ def test_a_run_shorter_than_its_schedule_is_warned(tiny_dataset, tmp_path, capsy
     [
         ("last_polarity", "event_polarity_offset", 0.25),
         ("event_total", "event_threshold_sigma", 0.03),
+        ("event_total", "event_polarity_balance", True),
     ],
 )
 def test_a_setting_refuses_a_dataset_without_its_field(
@@ -563,7 +583,11 @@ def test_a_setting_refuses_a_dataset_without_its_field(
     shutil.copy(tiny_dataset["path"], old)
     with h5py.File(old, "a") as f:
         del f[f"inter/{field}"]
-    plain = {"event_polarity_offset": 0.0, "event_threshold_sigma": 0.0}
+    plain = {
+        "event_polarity_offset": 0.0,
+        "event_threshold_sigma": 0.0,
+        "event_polarity_balance": False,
+    }
     Trainer(old, tmp_path / "plain", tiny_config(**plain))  # needs neither
     with pytest.raises(EvhdrError, match=f"no inter/{field}.*slice it again"):
         Trainer(old, tmp_path / "on", tiny_config(**{**plain, setting: value}))
@@ -614,20 +638,26 @@ def test_the_threshold_spread_weighs_l_e_only_where_pixels_swung(tiny_dataset, t
     assert l_e(0.03, True, "c") != pytest.approx(l_e(0.0, True, "d"), rel=1e-3)
 
 
-def test_a_run_saved_before_the_learned_reading_still_loads(full_run, tmp_path):
-    # its config has no event_reading_learned and its weights no reading: it read the counts
-    # plainly, so it loads as such rather than as today's default, which would want the weights
+@pytest.mark.parametrize(
+    "keys, flag, part",
+    [
+        ("event_reading", "event_reading_learned", "reading"),
+        ("event_polarity_balance", "event_polarity_balance", "balance"),
+    ],
+)
+def test_a_run_saved_before_a_learned_part_still_loads(full_run, tmp_path, keys, flag, part):
+    # its config lacks the part's settings and its weights the part (a run from before the
+    # learned reading, session 47, or the polarity balance, session 65): it read the counts
+    # without it, so it loads as such rather than as today's default, which would want them
     _, out = full_run
     state = torch.load(out / "checkpoint.pt", weights_only=False)
-    state["config"] = {
-        k: v for k, v in state["config"].items() if not k.startswith("event_reading")
-    }
-    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("reading.")}
+    state["config"] = {k: v for k, v in state["config"].items() if not k.startswith(keys)}
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith(part + ".")}
     old = tmp_path / "old"
     old.mkdir()
     torch.save(state, old / "checkpoint.pt")
     run = load_run(old)
-    assert run.model.reading is None and not run.cfg.event_reading_learned
+    assert getattr(run.model, part) is None and not getattr(run.cfg, flag)
 
 
 def _plain_run_without_the_key(dataset, out):
