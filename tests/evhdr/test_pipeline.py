@@ -229,6 +229,14 @@ def test_the_quick_profile_fits_its_schedule_to_its_steps():
         (": : :\n", "not valid YAML"),
         ("name: x\ntrain: {iterz: 3}\n", "train.iterz: no such setting; the nearest is iters."),
         ("name: x\nsource: {kind: sim, sim: {width: -3}}\n", "source.sim.width: Input should be"),
+        (
+            "name: x\nsource: {kind: sim, sim: {theta_off_ratio: 9}}\n",
+            "source.sim.theta_off_ratio: Input should be less than or equal to 4",
+        ),
+        (
+            "name: x\ntrain: {event_polarity_balance: sometimes}\n",
+            "train.event_polarity_balance: Input should be a valid boolean",
+        ),
         ("name: x\nsource: {kind: recording}\n", "source.recording: give the .aedat4"),
     ],
 )
