@@ -108,7 +108,8 @@ def estimate_poses(
     the frames as recorded, whose poses (mid-exposure) are re-timed to the exposure starts,
     with a warning when they look motion-blurred (``frame_blur`` above BLUR_HINT)."""
     pycolmap = load_pycolmap()
-    pycolmap.logging.minloglevel = 1  # warnings and errors only: keep the CLI readable
+    pycolmap.logging.minloglevel = 2  # errors only: keep the CLI readable (Ceres warns of
+    # failed solver steps it recovers from, dozens of lines on a blurred recording)
     out = Path(out)
     tmp = out.with_name(out.name + ".partial")
     for d in (tmp, out.with_name(out.name + ".partial-first")):

@@ -20,6 +20,9 @@ def slice_cmd(
     out: Path = typer.Option(..., "--out", help="the dataset .h5 to write"),
     camera: Path | None = typer.Option(None, "--camera", help="camera.json (else from poses)"),
     theta: float = typer.Option(0.3, help="contrast threshold for E_exp"),
+    theta_off_ratio: float = typer.Option(
+        1.0, help="OFF threshold over ON for E_exp (a run's polarity_balance.off_over_on)"
+    ),
     pair_steps: str = typer.Option(
         "1,2,4,8,16", help="comma-separated frame steps of inter-frame pairs"
     ),
@@ -38,7 +41,13 @@ def slice_cmd(
     try:
         steps = [int(s) for s in pair_steps.split(",") if s.strip()]
         dr = tuple(float(v) for v in depth_range.split(",")) if depth_range else None
-        cfg = SliceConfig(theta=theta, pair_steps=steps, noise_filter=noise_filter, depth_range=dr)
+        cfg = SliceConfig(
+            theta=theta,
+            theta_off_ratio=theta_off_ratio,
+            pair_steps=steps,
+            noise_filter=noise_filter,
+            depth_range=dr,
+        )
     except ValidationError as exc:
         raise EvhdrError(f"slice setting {first_validation_error(exc, SliceConfig)}.") from None
     except ValueError:

@@ -11,6 +11,16 @@ class SliceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     theta: float = Field(0.3, gt=0, description="contrast threshold used for E_exp (log units)")
+    theta_off_ratio: float = Field(
+        1.0,
+        ge=0.25,
+        le=4.0,
+        description="the sensor's OFF threshold over its ON one, for E_exp (theta stays their "
+        "mean): an ON event steps 2 theta / (1 + r) in log, an OFF one 2 theta r / (1 + r). "
+        "Training learns r for the inter-frame events (train_summary.json's "
+        "polarity_balance.off_over_on); that figure can be given here for a blurred recording. "
+        "The poses' deblur keeps one threshold.",
+    )
     pair_steps: list[int] = Field(
         [1, 2, 4, 8, 16],
         min_length=1,

@@ -121,7 +121,7 @@ def build_dataset(
     pairs, intervals, counts, totals = _inter_frame(cons, cons_total, starts, cfg, warnings)
     eexp = np.stack(
         [
-            exposure_blur(events, int(s), int(e), w, h, cfg.theta)
+            exposure_blur(events, int(s), int(e), w, h, cfg.theta, cfg.theta_off_ratio)
             for s, e in zip(starts, exps, strict=True)
         ]
     )

@@ -102,49 +102,70 @@ def pair_counts(consecutive: np.ndarray, step: int) -> np.ndarray:
     return csum[step:] - csum[:-step]
 
 
+def polarity_steps(theta: float, off_ratio: float) -> tuple[float, float]:
+    """The log step of one ON and of one OFF event (both > 0) when the thresholds' mean is
+    ``theta`` and OFF / ON is ``off_ratio``: 2 theta / (1 + r) and 2 theta r / (1 + r)."""
+    return 2 * theta / (1 + off_ratio), 2 * theta * off_ratio / (1 + off_ratio)
+
+
 def exposure_blur(
-    events: np.ndarray, start_us: int, exposure_us: int, width: int, height: int, theta: float
+    events: np.ndarray,
+    start_us: int,
+    exposure_us: int,
+    width: int,
+    height: int,
+    theta: float,
+    off_ratio: float = 1.0,
 ) -> np.ndarray:
     """The paper's Eq. 7 blur term, exactly: E = (1/dt) * integral over [s, s + dt) of
-    exp(theta * C(t)) dt, C(t) the signed count at the pixel since s (piecewise constant between
-    the pixel's events). Returns H x W float32; 1 where a pixel has no events.
+    exp(L(t)) dt, L(t) the log change the pixel's events since s add up to (piecewise constant
+    between them): each ON event +theta_on, each OFF event -theta_off (``polarity_steps``; both
+    theta when ``off_ratio`` is 1). Returns H x W float32; 1 where a pixel has no events.
 
-    Telescoping form used: E = 1 + (1/dt) * sum_k (exp(theta C_k) - exp(theta C_{k-1}))
-    * (s + dt - t_k), with C_k the count just after the pixel's k-th event and C_0 = 0."""
+    Telescoping form used: E = 1 + (1/dt) * sum_k (exp(L_k) - exp(L_{k-1})) * (s + dt - t_k),
+    with L_k the log change just after the pixel's k-th event and L_0 = 0."""
     end = start_us + exposure_us
     lo, hi = search_time(events, [start_us, end])
     ev = events[lo:hi]
     out = np.ones(width * height, np.float64)
     if len(ev) == 0:
         return out.reshape(height, width).astype(np.float32)
+    on, off = polarity_steps(theta, off_ratio)
     pix = ev["y"].astype(np.int64) * width + ev["x"]
     order = np.argsort(pix, kind="stable")  # by pixel, time order kept within a pixel
-    pix, p, t = pix[order], ev["p"][order].astype(np.int64), ev["t"][order]
-    csum = np.cumsum(p)
+    pix, t = pix[order], ev["t"][order]
+    step = np.where(ev["p"][order] > 0, on, -off)
+    csum = np.cumsum(step)
     first = np.r_[True, pix[1:] != pix[:-1]]
     group_start = np.maximum.accumulate(np.where(first, np.arange(len(pix)), 0))
-    base = np.where(group_start > 0, csum[group_start - 1], 0)
-    c_after = csum - base
-    c_before = c_after - p
-    gain = (np.exp(theta * c_after) - np.exp(theta * c_before)) * (end - t)
+    base = np.where(group_start > 0, csum[group_start - 1], 0.0)
+    after = csum - base
+    gain = (np.exp(after) - np.exp(after - step)) * (end - t)
     out += np.bincount(pix, weights=gain, minlength=width * height) / exposure_us
     return out.reshape(height, width).astype(np.float32)
 
 
 def exposure_blur_reference(
-    events: np.ndarray, start_us: int, exposure_us: int, width: int, height: int, theta: float
+    events: np.ndarray,
+    start_us: int,
+    exposure_us: int,
+    width: int,
+    height: int,
+    theta: float,
+    off_ratio: float = 1.0,
 ) -> np.ndarray:
     """Slow, obviously correct twin of exposure_blur: a Python loop over events."""
+    on, off = polarity_steps(theta, off_ratio)
     end = start_us + exposure_us
-    count = np.zeros((height, width))
+    level = np.zeros((height, width))
     last = np.full((height, width), float(start_us))
     acc = np.zeros((height, width))
     for e in events:
         if not start_us <= e["t"] < end:
             continue
         y, x = e["y"], e["x"]
-        acc[y, x] += np.exp(theta * count[y, x]) * (e["t"] - last[y, x])
-        count[y, x] += e["p"]
+        acc[y, x] += np.exp(level[y, x]) * (e["t"] - last[y, x])
+        level[y, x] += on if e["p"] > 0 else -off
         last[y, x] = e["t"]
-    acc += np.exp(theta * count) * (end - last)
+    acc += np.exp(level) * (end - last)
     return (acc / exposure_us).astype(np.float32)

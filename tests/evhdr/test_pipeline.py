@@ -234,6 +234,10 @@ def test_the_quick_profile_fits_its_schedule_to_its_steps():
             "source.sim.theta_off_ratio: Input should be less than or equal to 4",
         ),
         (
+            "name: x\nslice: {theta_off_ratio: 5}\n",
+            "slice.theta_off_ratio: Input should be less than or equal to 4",
+        ),
+        (
             "name: x\ntrain: {event_polarity_balance: sometimes}\n",
             "train.event_polarity_balance: Input should be a valid boolean",
         ),

@@ -50,3 +50,10 @@ def test_unparsable_pair_steps(rec, tmp_path):
     path, poses = rec
     code, out = _slice(path, "--poses", poses, "--pair-steps", "1,two", "--out", tmp_path / "d")
     _check(code, out, "--pair-steps", "1,2")
+
+
+def test_an_off_on_ratio_out_of_range_names_the_setting(rec, tmp_path):
+    path, poses = rec
+    code, out = _slice(path, "--poses", poses, "--theta-off-ratio", "0", "--out", tmp_path / "d")
+    _check(code, out, "theta_off_ratio", "greater than or equal to 0.25")
+    assert not (tmp_path / "d").exists()

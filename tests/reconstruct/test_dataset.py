@@ -117,30 +117,56 @@ def test_long_windows_carry_a_bright_edges_whole_step(small_sim, tmp_path):
     assert 0.8 < ratio[16] < 1.1
 
 
-def test_eexp_explains_blur(tmp_path):
-    cfg = SimConfig(width=96, height=72, duration_s=0.4, preset="blur", seed=4, noise_rate_hz=0.0)
-    sim, gt = record_simulation(cfg, tmp_path / "blur.aedat4")
-    out = tmp_path / "blur.h5"
-    build_dataset(tmp_path / "blur.aedat4", gt / "transforms.json", out)
-    p = cfg.resolved()
-    with h5py.File(out) as f:
-        eexp, chan = f["intra/eexp"][:], f["pixels/channel"][:]
-        frames, exps = f["frames/rgb"][:], f["frames/exposure_us"][:]
-    rows, cols = np.indices(chan.shape)
-    wb = np.asarray(WHITE_BALANCE)[chan]
-    err_e, err_1 = [], []
-    for k in range(1, len(frames)):
-        obs = frames[k][rows, cols, chan] / 255.0
-        sharp = sim.hdr[k][rows, cols, chan] + LOG_EPS
-        x = p["gain"] * wb * exps[k] * 1e-6 / X_WHITE
-        keep = (obs > 0.05) & (obs < 0.95)
-        err_e.append(np.mean((apply_crf("gamma2.2", x * sharp * eexp[k]) - obs)[keep] ** 2))
-        err_1.append(np.mean((apply_crf("gamma2.2", x * sharp) - obs)[keep] ** 2))
-    print(
-        f"blurred-frame MSE from sharp GT: with E_exp {np.mean(err_e):.5f}, "
-        f"with E_exp = 1 {np.mean(err_1):.5f}"
+def _blur_errors(tmp_path, sim_ratio: float, slice_ratios: list[float]) -> list[tuple]:
+    """A small blur recording whose OFF / ON threshold ratio is ``sim_ratio``, sliced at each
+    of ``slice_ratios`` -> per slicing (MSE of the blurred frames predicted from the sharp
+    ground truth with its E_exp, the same with E_exp = 1)."""
+    cfg = SimConfig(
+        width=96,
+        height=72,
+        duration_s=0.4,
+        preset="blur",
+        seed=4,
+        noise_rate_hz=0.0,
+        theta_off_ratio=sim_ratio,
     )
-    assert np.mean(err_e) < 0.7 * np.mean(err_1)
+    sim, gt = record_simulation(cfg, tmp_path / "blur.aedat4")
+    p = cfg.resolved()
+    out = []
+    for r in slice_ratios:
+        h5 = tmp_path / f"blur-{r}.h5"
+        build_dataset(
+            tmp_path / "blur.aedat4", gt / "transforms.json", h5, cfg=SliceConfig(theta_off_ratio=r)
+        )
+        with h5py.File(h5) as f:
+            eexp, chan = f["intra/eexp"][:], f["pixels/channel"][:]
+            frames, exps = f["frames/rgb"][:], f["frames/exposure_us"][:]
+        rows, cols = np.indices(chan.shape)
+        wb = np.asarray(WHITE_BALANCE)[chan]
+        err_e, err_1 = [], []
+        for k in range(1, len(frames)):
+            obs = frames[k][rows, cols, chan] / 255.0
+            sharp = sim.hdr[k][rows, cols, chan] + LOG_EPS
+            x = p["gain"] * wb * exps[k] * 1e-6 / X_WHITE
+            keep = (obs > 0.05) & (obs < 0.95)
+            err_e.append(np.mean((apply_crf("gamma2.2", x * sharp * eexp[k]) - obs)[keep] ** 2))
+            err_1.append(np.mean((apply_crf("gamma2.2", x * sharp) - obs)[keep] ** 2))
+        out.append((float(np.mean(err_e)), float(np.mean(err_1))))
+    return out
+
+
+def test_eexp_explains_blur(tmp_path):
+    ((err_e, err_1),) = _blur_errors(tmp_path, 1.0, [1.0])
+    print(f"blurred-frame MSE from sharp GT: with E_exp {err_e:.5f}, with E_exp = 1 {err_1:.5f}")
+    assert err_e < 0.7 * err_1
+
+
+def test_eexp_at_the_sensors_off_on_ratio_explains_blur_better(tmp_path):
+    """OFF thresholds 1.5x the ON ones: E_exp sliced at that ratio predicts the blurred frames
+    better than at one threshold for both (the slice setting reaches E_exp)."""
+    (at_one, _), (at_ratio, _) = _blur_errors(tmp_path, 1.5, [1.0, 1.5])
+    print(f"blurred-frame MSE with E_exp at r 1: {at_one:.5f}, at r 1.5: {at_ratio:.5f}")
+    assert at_ratio < 0.9 * at_one
 
 
 def test_poses_outside_recording_rejected(small_sim, tmp_path):

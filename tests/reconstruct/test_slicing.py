@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from capture.recording import EVENT_DTYPE
 from reconstruct.slicing import (
@@ -55,9 +56,14 @@ def test_exposure_blur_closed_form():
     e = exposure_blur(ev, s, dt, 3, 1, theta)
     expected = [0.25 + 0.25 * np.exp(0.3) + 0.5 * np.exp(0.6), np.exp(-0.3), 1.0]
     assert np.allclose(e[0], expected, rtol=1e-6)
+    # OFF thresholds 1.5x the ON ones, their mean 0.3: an ON event steps 0.24, an OFF one 0.36
+    e = exposure_blur(ev, s, dt, 3, 1, theta, off_ratio=1.5)
+    expected = [0.25 + 0.25 * np.exp(0.24) + 0.5 * np.exp(0.48), np.exp(-0.36), 1.0]
+    assert np.allclose(e[0], expected, rtol=1e-6)
 
 
-def test_exposure_blur_matches_reference_loop():
+@pytest.mark.parametrize("off_ratio", [1.0, 1.5])
+def test_exposure_blur_matches_reference_loop(off_ratio):
     rng = np.random.default_rng(0)
     n = 3000
     ev = np.zeros(n, EVENT_DTYPE)
@@ -65,8 +71,8 @@ def test_exposure_blur_matches_reference_loop():
     ev["x"] = rng.integers(0, 7, n)
     ev["y"] = rng.integers(0, 5, n)
     ev["p"] = rng.choice([-1, 1], n)
-    fast = exposure_blur(ev, 300, 1200, 7, 5, 0.25)
-    slow = exposure_blur_reference(ev, 300, 1200, 7, 5, 0.25)
+    fast = exposure_blur(ev, 300, 1200, 7, 5, 0.25, off_ratio)
+    slow = exposure_blur_reference(ev, 300, 1200, 7, 5, 0.25, off_ratio)
     assert np.allclose(fast, slow, rtol=1e-5)
 
 
