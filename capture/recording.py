@@ -47,6 +47,12 @@ def bayer_channel(x: np.ndarray, y: np.ndarray, arrangement: str = "RGGB") -> np
     return np.where((xo == 0) & (yo == 0), 0, np.where((xo == 1) & (yo == 1), 2, 1)).astype(np.int8)
 
 
+def polarity_steps(theta: float, off_ratio: float) -> tuple[float, float]:
+    """The log step of one ON and of one OFF event (both > 0) when the thresholds' mean is
+    ``theta`` and OFF / ON is ``off_ratio``: 2 theta / (1 + r) and 2 theta r / (1 + r)."""
+    return 2 * theta / (1 + off_ratio), 2 * theta * off_ratio / (1 + off_ratio)
+
+
 def channel_map(width: int, height: int, arrangement: str = "RGGB") -> np.ndarray:
     """H x W int8 map of the RGB channel each pixel's events see."""
     ys, xs = np.mgrid[0:height, 0:width]

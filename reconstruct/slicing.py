@@ -9,6 +9,8 @@ from bisect import bisect_left
 
 import numpy as np
 
+from capture.recording import polarity_steps
+
 
 def search_time(events: np.ndarray, t_us) -> np.ndarray:
     """Index of the first event with t >= t_us, for each t_us (binary search on the strided
@@ -100,12 +102,6 @@ def pair_counts(consecutive: np.ndarray, step: int) -> np.ndarray:
         return consecutive
     csum = np.concatenate([np.zeros_like(consecutive[:1]), np.cumsum(consecutive, axis=0)])
     return csum[step:] - csum[:-step]
-
-
-def polarity_steps(theta: float, off_ratio: float) -> tuple[float, float]:
-    """The log step of one ON and of one OFF event (both > 0) when the thresholds' mean is
-    ``theta`` and OFF / ON is ``off_ratio``: 2 theta / (1 + r) and 2 theta r / (1 + r)."""
-    return 2 * theta / (1 + off_ratio), 2 * theta * off_ratio / (1 + off_ratio)
 
 
 def exposure_blur(

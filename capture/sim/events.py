@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from capture.recording import EVENT_DTYPE
+from capture.recording import EVENT_DTYPE, polarity_steps
 
 # Radiance floor inside the log (the photoreceptor's dark current). The DAVIS346's event pixels
 # span about 120 dB against the frames' 56.7 dB (iniVation's datasheet), so the floor sits far
@@ -64,10 +64,7 @@ class EventGenerator:
         self.t = t0_us
         self.log = log0.ravel().copy()
         # the ON and OFF thresholds' means: theta their mean, OFF / ON = theta_off_ratio
-        on, off = (
-            2 * theta / (1 + theta_off_ratio),
-            2 * theta * theta_off_ratio / (1 + theta_off_ratio),
-        )
+        on, off = polarity_steps(theta, theta_off_ratio)
         self.cp = np.clip(rng.normal(on, theta_sigma, n), 0.05, None)
         self.cn = np.clip(rng.normal(off, theta_sigma, n), 0.05, None)
         self.refractory = refractory_us
