@@ -108,8 +108,9 @@ def estimate_poses(
     the frames as recorded, whose poses (mid-exposure) are re-timed to the exposure starts,
     with a warning when they look motion-blurred (``frame_blur`` above BLUR_HINT)."""
     pycolmap = load_pycolmap()
-    pycolmap.logging.minloglevel = 2  # errors only: keep the CLI readable (Ceres warns of
-    # failed solver steps it recovers from, dozens of lines on a blurred recording)
+    pycolmap.logging.minloglevel = 3  # fatal only: keep the CLI readable. Ceres warns of
+    # failed solver steps it recovers from (dozens of lines on a blurred recording), and the
+    # mapper's "Failed to create any sparse model" comes before our retry or our own sentence
     out = Path(out)
     tmp = out.with_name(out.name + ".partial")
     for d in (tmp, out.with_name(out.name + ".partial-first")):
@@ -197,6 +198,8 @@ def _frames_for_sfm(
     blurs: list[float] = []
     for i in idx:
         img = rec.frames[i]
+        if img.shape[-1] == 1:  # a mono camera's H x W x 1: the 2-D grey image COLMAP takes
+            img = img[..., 0]
         if img.dtype != np.uint8:
             img = (img / 257).astype(np.uint8)
         s, dt = int(rec.frame_t_us[i]), int(rec.frame_exposure_us[i])

@@ -116,18 +116,22 @@ def _read_arrays(path: str) -> dict[str, np.ndarray]:
     if reader.isEventStreamAvailable():
         while (batch := reader.getNextEventBatch()) is not None:
             chunks.append(batch.numpy())
-    events = _events_from_dv(chunks)
+    events = events_from_dv(chunks)
     images, ts, exps = [], [], []
     if reader.isFrameStreamAvailable():
         while (frame := reader.getNextFrame()) is not None:
             images.append(np.asarray(frame.image))
             ts.append(frame.timestamp)
             exps.append(frame.exposure // timedelta(microseconds=1))
-    imu = _imu_from_dv(reader) if reader.isImuStreamAvailable() else np.zeros(0, IMU_DTYPE)
-    trig = (
-        _triggers_from_dv(reader)
+    imu = imu_from_dv(
+        [m for b in iter(reader.getNextImuBatch, None) for m in b]
+        if reader.isImuStreamAvailable()
+        else []
+    )
+    trig = triggers_from_dv(
+        [t for b in iter(reader.getNextTriggerBatch, None) for t in b]
         if reader.isTriggerStreamAvailable()
-        else np.zeros(0, TRIGGER_DTYPE)
+        else []
     )
     frames = _normalise_frames(images, arrangement)
     if not arrangement:
@@ -162,7 +166,8 @@ def _normalise_frames(images: list[np.ndarray], arrangement: str) -> np.ndarray 
     return np.stack(out)
 
 
-def _events_from_dv(chunks: list[np.ndarray]) -> np.ndarray:
+def events_from_dv(chunks: list[np.ndarray]) -> np.ndarray:
+    """dv-processing event batches (``EventStore.numpy()``) as one EVENT_DTYPE array, by time."""
     n = sum(len(c) for c in chunks)
     ev = np.zeros(n, dtype=EVENT_DTYPE)
     i = 0
@@ -178,26 +183,27 @@ def _events_from_dv(chunks: list[np.ndarray]) -> np.ndarray:
     return ev
 
 
-def _imu_from_dv(reader) -> np.ndarray:
-    rows = []
-    while (batch := reader.getNextImuBatch()) is not None:
-        for m in batch:
-            rows.append(
-                (
-                    m.timestamp,
-                    (m.accelerometerX, m.accelerometerY, m.accelerometerZ),
-                    (m.gyroscopeX, m.gyroscopeY, m.gyroscopeZ),
-                    m.temperature,
-                )
-            )
-    return np.array(rows, dtype=IMU_DTYPE)
+def imu_from_dv(samples: list) -> np.ndarray:
+    """dv-processing ``IMU`` samples as an IMU_DTYPE array."""
+    rows = [
+        (
+            m.timestamp,
+            (m.accelerometerX, m.accelerometerY, m.accelerometerZ),
+            (m.gyroscopeX, m.gyroscopeY, m.gyroscopeZ),
+            m.temperature,
+        )
+        for m in samples
+    ]
+    return np.array(rows, dtype=IMU_DTYPE) if rows else np.zeros(0, IMU_DTYPE)
 
 
-def _triggers_from_dv(reader) -> np.ndarray:
-    rows = []
-    while (batch := reader.getNextTriggerBatch()) is not None:
-        rows.extend((t.timestamp, int(t.type)) for t in batch)
-    return np.array(rows, dtype=TRIGGER_DTYPE)
+def triggers_from_dv(triggers: list) -> np.ndarray:
+    """dv-processing ``Trigger``s as a TRIGGER_DTYPE array (``type`` is TriggerType's value).
+
+    dv-processing's TriggerType does not convert with ``int()``; its ``.value`` is the code.
+    A DAVIS writes four per frame (APS frame start, exposure start, exposure end, frame end)."""
+    rows = [(t.timestamp, t.type.value) for t in triggers]
+    return np.array(rows, dtype=TRIGGER_DTYPE) if rows else np.zeros(0, TRIGGER_DTYPE)
 
 
 def _recording_from_npz(path: Path) -> Recording:

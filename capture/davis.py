@@ -14,9 +14,9 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from capture.aedat4 import events_from_dv, imu_from_dv, triggers_from_dv
 from capture.errors import EvhdrError
 from capture.live import CaptureResult, Chunk, StopFlag, capture_loop, write_sidecar
-from capture.recording import EVENT_DTYPE, IMU_DTYPE, TRIGGER_DTYPE
 
 INIVATION_VENDOR = 0x152A
 UDEV_RULE = (
@@ -121,7 +121,12 @@ class DavisSource:
         trig = [t for b in iter(cam.getNextTriggerBatch, None) for t in b]
         if not (ev or frames or imu or trig):
             time.sleep(0.001)
-        return Chunk(events=_events(ev), frames=frames, imu=_imu(imu), triggers=_trig(trig))
+        return Chunk(
+            events=events_from_dv(ev),
+            frames=frames,
+            imu=imu_from_dv(imu),
+            triggers=triggers_from_dv(trig),
+        )
 
     def end_reason(self) -> str:
         return self._reason
@@ -133,32 +138,6 @@ def _arrangement(camera) -> str:
     except Exception:
         name = ""
     return "MONO" if "MONO" in name else "RGGB"
-
-
-def _events(chunks: list[np.ndarray]) -> np.ndarray:
-    if not chunks:
-        return np.zeros(0, EVENT_DTYPE)
-    a = np.concatenate(chunks)
-    ev = np.zeros(len(a), EVENT_DTYPE)
-    ev["t"], ev["x"], ev["y"] = a["timestamp"], a["x"], a["y"]
-    ev["p"] = np.where(a["polarity"] > 0, 1, -1)
-    return ev
-
-
-def _imu(rows) -> np.ndarray:
-    out = np.zeros(len(rows), IMU_DTYPE)
-    for i, m in enumerate(rows):
-        out[i] = (
-            m.timestamp,
-            (m.accelerometerX, m.accelerometerY, m.accelerometerZ),
-            (m.gyroscopeX, m.gyroscopeY, m.gyroscopeZ),
-            m.temperature,
-        )
-    return out
-
-
-def _trig(rows) -> np.ndarray:
-    return np.array([(t.timestamp, int(t.type)) for t in rows], dtype=TRIGGER_DTYPE)
 
 
 def capture_davis(

@@ -32,6 +32,7 @@ def summarize(rec: Recording) -> dict:
         "frames": rec.n_frames,
         "events": int(len(rec.events)),
         "imu_samples": int(len(rec.imu)),
+        "triggers": int(len(rec.triggers)),
     }
     if rec.n_frames > 1:
         out["frame_rate_hz"] = round(1e6 / float(np.median(np.diff(rec.frame_t_us))), 3)
@@ -70,4 +71,5 @@ def format_summary(s: dict) -> str:
         )
     )
     lines.append(f"imu samples     {s['imu_samples']}")
+    lines.append(f"triggers        {s['triggers']}")
     return "\n".join(lines)

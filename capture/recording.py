@@ -25,7 +25,9 @@ IMU_DTYPE = np.dtype(
         ("temperature", "<f4"),  # deg C
     ]
 )
-TRIGGER_DTYPE = np.dtype([("t", "<i8"), ("type", "<i4")])
+TRIGGER_DTYPE = np.dtype([("t", "<i8"), ("type", "<i4")])  # type: dv.TriggerType's value
+TRIGGER_EXPOSURE_START = 8  # dv.TriggerType.APS_EXPOSURE_START
+TRIGGER_EXPOSURE_END = 9  # dv.TriggerType.APS_EXPOSURE_END
 PIXEL_ARRANGEMENTS = ("RGGB", "MONO")
 
 
@@ -106,8 +108,14 @@ class Recording:
         return len(self.events) > 0
 
     def time_range_us(self) -> tuple[int, int]:
-        """(first, last) timestamp over events and frame exposures; (0, 0) when empty."""
+        """(first, last) timestamp over events, frame exposures, IMU samples and triggers (as
+        dv-processing's ``getTimeRange``: a DAVIS's last trigger, its frame's readout end, can come
+        after the last event); (0, 0) when empty."""
         lo, hi = [], []
+        for stream in (self.imu, self.triggers):
+            if len(stream):
+                lo.append(int(stream["t"].min()))
+                hi.append(int(stream["t"].max()))
         if self.has_events:
             lo.append(int(self.events["t"][0]))
             hi.append(int(self.events["t"][-1]))

@@ -20,7 +20,14 @@ from calibrate.camera import Camera, camera_rays
 from calibrate.poses import write_transforms
 from capture.errors import EvhdrError
 from capture.exr import write_exr
-from capture.recording import IMU_DTYPE, Recording, channel_map
+from capture.recording import (
+    IMU_DTYPE,
+    TRIGGER_DTYPE,
+    TRIGGER_EXPOSURE_END,
+    TRIGGER_EXPOSURE_START,
+    Recording,
+    channel_map,
+)
 from capture.sim.config import SimConfig
 from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table, normalised_exposure
 from capture.sim.events import EventGenerator, background_activity, hot_pixels, log_intensity
@@ -169,6 +176,7 @@ def simulate(cfg: SimConfig) -> Simulation:
         frame_exposure_us=exposures,
         events=events,
         imu=_imu(traj, cfg),
+        triggers=_exposure_triggers(starts, exposures),
     )
     d = np.concatenate(depths)
     depth_range = (float(0.8 * d.min()), float(1.1 * d.max()))
@@ -221,6 +229,15 @@ def _expose(mean_rgb, dt_s, gain, read_noise, cfg: SimConfig, own_channel, rng) 
     if cfg.mosaic_frames:
         return cv2.cvtColor(ldr, cv2.COLOR_BayerBG2BGR)
     return ldr[..., ::-1].copy()
+
+
+def _exposure_triggers(starts: np.ndarray, exposures: np.ndarray) -> np.ndarray:
+    """An APS exposure-start and an exposure-end trigger per frame, as a DAVIS346 writes them
+    (it also writes frame-start and frame-end ones around its readout, not simulated here)."""
+    out = np.zeros(2 * len(starts), TRIGGER_DTYPE)
+    out["t"][0::2], out["type"][0::2] = starts, TRIGGER_EXPOSURE_START
+    out["t"][1::2], out["type"][1::2] = starts + exposures, TRIGGER_EXPOSURE_END
+    return out[np.argsort(out["t"], kind="stable")]  # a long exposure can outlast the period
 
 
 def _imu(traj: HandheldTrajectory, cfg: SimConfig, rate_hz: float = 200.0) -> np.ndarray:

@@ -150,6 +150,58 @@ def test_a_recording_without_events_gets_poses_but_no_deblur(sim346, tmp_path):
     assert "Traceback" not in res.output and not (tmp_path / "deblurred").exists()
 
 
+def _mono_copy(sim: Path, out: Path, frames: slice) -> Path:
+    """A mono DAVIS346's recording (H x W x 1 grey frames, MONO) of some of sim's frames."""
+    import cv2
+
+    from capture.aedat4 import read_aedat4, write_aedat4
+    from capture.recording import Recording
+
+    rec = read_aedat4(sim / "rec.aedat4", need_frames=True)
+    grey = np.stack([cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)[..., None] for f in rec.frames])
+    mono = Recording(
+        "DAVIS346_00000104",
+        rec.width,
+        rec.height,
+        pixel_arrangement="MONO",
+        frames=grey[frames],
+        frame_t_us=rec.frame_t_us[frames],
+        frame_exposure_us=rec.frame_exposure_us[frames],
+        events=rec.events,
+    )
+    return write_aedat4(mono, out)
+
+
+def test_a_mono_davis_recording_gets_poses(sim346, tmp_path):
+    path = _mono_copy(sim346, tmp_path / "mono.aedat4", slice(None))
+    camera = str(sim346 / "rec_gt" / "transforms.json")
+    args = ["calibrate", "poses", str(path), "--camera", camera, "--frames", "10"]
+    res = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "poses")])
+    assert res.exit_code == 0, res.output
+    assert "registered 10 of 10 frames" in res.output
+
+
+def test_colmap_failing_on_mono_frames_is_one_sentence(sim346, tmp_path, capfd):
+    """Three copies of one frame give COLMAP no baseline: the first attempt and the retry on
+    contrast-equalised images both fail. The retry once crashed on mono frames (H x W x 1) with
+    an OpenCV traceback (seen on a DAVIS346 recording); now one sentence, and COLMAP's own
+    error lines stay out of the output."""
+    path = _mono_copy(sim346, tmp_path / "still.aedat4", slice(0, 1))
+    from capture.aedat4 import read_aedat4, write_aedat4
+
+    one = read_aedat4(path, need_frames=True)
+    one.frames = np.repeat(one.frames, 3, axis=0)
+    one.frame_t_us = one.frame_t_us[0] + 40_000 * np.arange(3)
+    one.frame_exposure_us = np.repeat(one.frame_exposure_us, 3)
+    write_aedat4(one, path)
+    camera = str(sim346 / "rec_gt" / "transforms.json")
+    args = ["calibrate", "poses", str(path), "--camera", camera, "--frames", "3"]
+    capfd.readouterr()
+    res = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "poses")])
+    assert res.exit_code == 1 and "COLMAP registered no frames" in res.output, res.output
+    assert "sfm.cc" not in capfd.readouterr().err and not (tmp_path / "poses").exists()
+
+
 def test_colmap_poses_are_the_same_run_after_run(sim346):
     """Two runs on one recording give the same poses, bit for bit (with several threads for
     feature extraction and matching they moved by up to 0.01 between runs)."""

@@ -1,12 +1,22 @@
 import time
 
 import cv2
+import dv_processing as dv
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from capture.aedat4 import partial_path, read_aedat4, write_aedat4
 from capture.errors import EvhdrError
-from capture.recording import EVENT_DTYPE, IMU_DTYPE, Recording
+from capture.recording import (
+    EVENT_DTYPE,
+    IMU_DTYPE,
+    TRIGGER_DTYPE,
+    TRIGGER_EXPOSURE_END,
+    TRIGGER_EXPOSURE_START,
+    Recording,
+)
+from evhdr.cli import app
 
 
 def test_round_trip_keeps_everything(small_sim, tmp_path):
@@ -20,7 +30,37 @@ def test_round_trip_keeps_everything(small_sim, tmp_path):
     assert np.array_equal(back.frame_exposure_us, rec.frame_exposure_us)
     assert np.array_equal(back.imu["t"], rec.imu["t"])
     assert np.allclose(back.imu["gyro"], rec.imu["gyro"], atol=1e-4)
+    assert np.array_equal(back.triggers, rec.triggers) and len(rec.triggers) == 2 * rec.n_frames
     assert not partial_path(small_sim["path"]).exists()
+
+
+def test_sim_triggers_mark_each_exposure_with_dv_trigger_codes(small_sim):
+    # the codes the simulator writes are dv-processing's, and bracket each frame's exposure
+    rec = small_sim["sim"].recording
+    assert dv.TriggerType.APS_EXPOSURE_START.value == TRIGGER_EXPOSURE_START
+    assert dv.TriggerType.APS_EXPOSURE_END.value == TRIGGER_EXPOSURE_END
+    start = rec.triggers[rec.triggers["type"] == TRIGGER_EXPOSURE_START]["t"]
+    end = rec.triggers[rec.triggers["type"] == TRIGGER_EXPOSURE_END]["t"]
+    assert np.array_equal(start, rec.frame_t_us)
+    assert np.array_equal(end, rec.frame_t_us + rec.frame_exposure_us)
+
+
+def test_davis_trigger_kinds_read_back_and_a_late_one_is_kept_by_replay(tmp_path):
+    """A DAVIS346 writes four triggers a frame; its last, the frame's readout end, comes after
+    the last event. Each kind reads back, and a full replay keeps that last one."""
+    ev = np.zeros(2, EVENT_DTYPE)
+    ev["t"], ev["p"] = [100, 5_000], [1, -1]
+    kinds = [t.value for t in dv.TriggerType.__members__.values()]
+    trig = np.zeros(len(kinds), TRIGGER_DTYPE)
+    trig["t"], trig["type"] = 200 + 1000 * np.arange(len(kinds)), kinds
+    rec = Recording("DAVIS346_7", 4, 4, events=ev, triggers=trig, pixel_arrangement="MONO")
+    path = write_aedat4(rec, tmp_path / "t.aedat4")
+    assert np.array_equal(read_aedat4(path).triggers, trig)
+    assert trig["t"][-1] > ev["t"][-1]
+    replay = ["capture", "--device", "replay", "--input", str(path)]
+    res = CliRunner().invoke(app, [*replay, "--output", str(tmp_path / "r.aedat4")])
+    assert res.exit_code == 0, res.output
+    assert np.array_equal(read_aedat4(tmp_path / "r.aedat4").triggers, trig)
 
 
 def test_sixteen_bit_frames_keep_depth(tmp_path):

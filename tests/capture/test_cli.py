@@ -33,8 +33,9 @@ def test_capture_sim_then_info(tmp_path):
     assert info["resolution"] == "40x30" and info["pixel_arrangement"] == "RGGB"
     assert info["streams"][:2] == ["events", "frames"] and info["frames"] == 8
     assert info["exposure_us"] == [10_000, 10_000] and abs(info["frame_rate_hz"] - 25) < 0.01
+    assert info["triggers"] == 16 and "triggers" in info["streams"]  # exposure start, end
     text = runner.invoke(app, ["info", str(out)]).output
-    assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text
+    assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text and "triggers        16" in text
 
 
 def test_info_on_a_bad_file_is_one_line_without_traceback(tmp_path):

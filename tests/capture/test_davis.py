@@ -88,6 +88,8 @@ class FakeDavis:
             self.on_read(self)
         ev = self.rec.events[(self.rec.events["t"] >= a) & (self.rec.events["t"] < b)]
         self._frames = [k for k in range(self.rec.n_frames) if a <= self.rec.frame_t_us[k] < b]
+        tr = self.rec.triggers[(self.rec.triggers["t"] >= a) & (self.rec.triggers["t"] < b)]
+        self._triggers = [dv.Trigger(int(t), dv.TriggerType(int(k))) for t, k in tr]
         self.t = b
         if len(ev) == 0:
             return None
@@ -113,7 +115,9 @@ class FakeDavis:
         return None
 
     def getNextTriggerBatch(self):
-        return None
+        """The triggers of the packet last served, as dv-processing Trigger objects."""
+        trig, self._triggers = getattr(self, "_triggers", []), []
+        return trig or None
 
 
 def test_fake_camera_capture_applies_settings_and_writes_sidecar(small_sim, tmp_path):
@@ -138,6 +142,8 @@ def test_fake_camera_capture_applies_settings_and_writes_sidecar(small_sim, tmp_
     expected = rec.events[rec.events["t"] < rec.events["t"][0] + 500_000]
     assert len(back.events) == len(expected) and np.array_equal(back.events, expected)
     assert back.n_frames == int(np.sum(rec.frame_t_us < t0 + 500_000))
+    served = rec.triggers[rec.triggers["t"] < rec.events["t"][0] + 500_000]
+    assert len(served) > 0 and np.array_equal(back.triggers, served)
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["settings_reported"]["exposure_us"] == 8000 and side["serial"] == "FAKE01"
     assert side["counts"]["events"] == len(expected) and side["stop_reason"] == res.reason

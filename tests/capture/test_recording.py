@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
 
-from capture.recording import EVENT_DTYPE, Recording, bayer_channel, channel_map
+from capture.recording import (
+    EVENT_DTYPE,
+    IMU_DTYPE,
+    TRIGGER_DTYPE,
+    Recording,
+    bayer_channel,
+    channel_map,
+)
 
 
 def test_bayer_rggb_channels():
@@ -39,6 +46,15 @@ def test_window_keeps_half_open_interval():
 
 def test_time_range_includes_exposure_end():
     assert _rec().time_range_us() == (5, 50)
+
+
+def test_time_range_includes_imu_and_triggers():
+    # a DAVIS's frame-end trigger follows its last event; IMU samples can start before frames
+    rec = _rec()
+    rec.triggers = np.array([(70, 7)], TRIGGER_DTYPE)
+    rec.imu = np.zeros(1, IMU_DTYPE)
+    rec.imu["t"] = 2
+    assert rec.time_range_us() == (2, 70)
 
 
 def test_mismatched_frame_metadata_rejected():
