@@ -65,3 +65,7 @@ profiles:
     name: under-exposed
     source:
       sim: {preset: under-exposed}
+  mono:                # a mono DAVIS346: one-channel frames and events of the grey radiance
+    name: mono
+    source:
+      sim: {pixel_arrangement: MONO}

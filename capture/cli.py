@@ -40,6 +40,7 @@ def capture_cmd(
     crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5 or smooth"),
     exposure: str | None = typer.Option(None, help="sim: exposure, e.g. 10ms (preset's if unset)"),
     hot_pixels: int = typer.Option(0, help="sim: hot-pixel sites, single or paired (0 = none)"),
+    pixel_arrangement: str = typer.Option("RGGB", help="sim: RGGB (DAVIS346C) or MONO (DAVIS346)"),
     gt: Path | None = typer.Option(None, help="sim: ground-truth folder (<output stem>_gt)"),
     serial: str | None = typer.Option(None, help="davis: the camera's serial number"),
     frame_interval: str = typer.Option("1/30s", help="davis: time between frames"),
@@ -51,6 +52,7 @@ def capture_cmd(
     """Record a DAVIS346C, replay a recording, or simulate one with ground truth."""
     if device is Device.sim:
         sim = dict(preset=preset, scene=scene, board=board, seed=seed, crf=crf)
+        sim["pixel_arrangement"] = pixel_arrangement
         _simulate(output, gt, duration, exposure, resolution, hot_pixels, sim)
     elif device is Device.replay:
         from capture.live import replay_to_file

@@ -31,6 +31,7 @@ class TrainData:
     event_age_us: torch.Tensor | None = None  # [N, H, W] int32, -1 none; older files lack it
     last_polarity: torch.Tensor | None = None  # [N, H, W] int8, 0 none; older files lack it
     event_total: torch.Tensor | None = None  # [P, H, W] int16 ON + OFF; older files lack it
+    mono: bool = False  # a mono sensor: every pixel sees the grey radiance (channel map all 0)
 
     @property
     def n_frames(self) -> int:
@@ -70,6 +71,7 @@ def load_dataset(path: str | Path) -> TrainData:
             event_age_us=_optional(f, "inter/event_age_us"),
             last_polarity=_optional(f, "inter/last_polarity"),
             event_total=_optional_counts(f, "inter/event_total"),
+            mono=str(f.attrs.get("pixel_arrangement", "RGGB")) == "MONO",
         )
 
 

@@ -16,7 +16,7 @@ UNIT_LEVEL = 0.5  # G(0), the LDR level of unit exposure: the midpoint of the pi
 def event_loss(
     log_r_i: torch.Tensor,
     log_r_j: torch.Tensor,
-    channel: torch.Tensor,
+    channel: torch.Tensor | None,
     counts: torch.Tensor,
     theta: float,
     expected_count: bool = False,
@@ -29,14 +29,20 @@ def event_loss(
     (count - (ln R_j - ln R_i) / theta)^2, which is this divided by theta^2: at theta = 0.3 an
     11x heavier L_e beside L_c, measured worse here (173x130, 1250 steps, HDR PSNR on 3000
     pixels of 4 training views: desk 22.49 vs 21.11 dB, studio 23.63 vs 23.72 dB).
-    log_r_* [B, 3] rendered log radiance from the two poses, channel [B] (0 R, 1 G, 2 B),
-    counts [B] signed event counts. Zero-count pixels are supervised too (unlike the authors'
+    log_r_* [B, 3] rendered log radiance from the two poses, channel [B] (0 R, 1 G, 2 B; None
+    for a mono sensor, whose events supervise all three channels alike), counts [B] signed
+    event counts. Zero-count pixels are supervised too (unlike the authors'
     code, which masks them out): no event says the log radiance moved by less than theta.
     With ``expected_count``, theta x count is compared with ``expected_event_change(d)``
     instead of the rendered change d itself, and with ``reading`` (an ``EventReading``) with
     ``reading(d)``; ``weight`` [B] weighs each sample (see ``train.draw_weights``)."""
-    rows = torch.arange(log_r_i.shape[0], device=log_r_i.device)
-    d = log_r_j[rows, channel] - log_r_i[rows, channel]
+    if channel is None:  # a mono sensor: each pixel's events saw the grey radiance, all three
+        d = log_r_j - log_r_i  # [B, 3]
+        counts = counts[:, None]
+        weight = None if weight is None else weight[:, None]
+    else:
+        rows = torch.arange(log_r_i.shape[0], device=log_r_i.device)
+        d = log_r_j[rows, channel] - log_r_i[rows, channel]
     if reading is not None:
         d = reading(d)
     elif expected_count:

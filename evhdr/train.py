@@ -410,7 +410,7 @@ class Trainer:
         l_e = event_loss(
             lr_e[:n],
             lr_e[n:],
-            b.channel.to(dev),
+            None if self.data.mono else b.channel.to(dev),  # mono: events see every channel
             event_counts(b, cfg.event_polarity_offset, m.balance).to(dev),
             self.theta,
             cfg.event_expected,

@@ -52,6 +52,13 @@ class SimConfig(BaseModel):
     mosaic_frames: bool = Field(
         True, description="frames pass through the RGGB mosaic and OpenCV demosaicing"
     )
+    pixel_arrangement: Literal["RGGB", "MONO"] = Field(
+        "RGGB",
+        description="RGGB: a DAVIS346C (each pixel's events and frame value on its Bayer "
+        "channel); MONO: a mono DAVIS346, every pixel seeing the scene's grey radiance (the "
+        "mean of R, G and B, equal sensitivity), one-channel frames; its ground-truth HDR is "
+        "that grey radiance in all three channels",
+    )
     speed: float | None = Field(None, gt=0, description="trajectory speed; None = the preset's")
     shake_rad: float | None = Field(None, ge=0, description="hand shake, radians; None = preset's")
     render_hz: float | None = Field(

@@ -9,13 +9,16 @@ import numpy as np
 
 X_WHITE = 0.004  # radiance * seconds that saturates a channel at gain 1
 WHITE_BALANCE = (1.0, 0.92, 1.1)  # per-channel (R, G, B) sensitivity
+MONO_BALANCE = (1.0, 1.0, 1.0)  # a mono sensor: one sensitivity (its grey radiance in R, G, B)
 CRFS = ("gamma2.2", "gamma5", "smooth")
 
 
-def normalised_exposure(radiance: np.ndarray, dt_s: float, gain: float) -> np.ndarray:
+def normalised_exposure(
+    radiance: np.ndarray, dt_s: float, gain: float, wb: tuple = WHITE_BALANCE
+) -> np.ndarray:
     """Linear radiance H x W x 3 (R, G, B last) over dt_s seconds -> the normalised exposure x
     of the module docstring, before noise (1 saturates a channel)."""
-    return gain * np.asarray(WHITE_BALANCE, np.float32) * radiance * dt_s / X_WHITE
+    return gain * np.asarray(wb, np.float32) * radiance * dt_s / X_WHITE
 
 
 def apply_crf(name: str, x: np.ndarray) -> np.ndarray:
@@ -32,7 +35,9 @@ def apply_crf(name: str, x: np.ndarray) -> np.ndarray:
     raise ValueError(f"unknown CRF {name!r}; choose one of {CRFS}")
 
 
-def crf_table(name: str, gain: float, ln_exposure: np.ndarray) -> np.ndarray:
+def crf_table(
+    name: str, gain: float, ln_exposure: np.ndarray, wb: tuple = WHITE_BALANCE
+) -> np.ndarray:
     """[N, 3] LDR values per channel for ln(R * dt) values (dt in seconds)."""
     e = np.exp(ln_exposure)[:, None]
-    return apply_crf(name, gain * np.asarray(WHITE_BALANCE)[None, :] * e / X_WHITE)
+    return apply_crf(name, gain * np.asarray(wb)[None, :] * e / X_WHITE)

@@ -29,7 +29,14 @@ from capture.recording import (
     channel_map,
 )
 from capture.sim.config import SimConfig
-from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf, crf_table, normalised_exposure
+from capture.sim.crf import (
+    MONO_BALANCE,
+    WHITE_BALANCE,
+    X_WHITE,
+    apply_crf,
+    crf_table,
+    normalised_exposure,
+)
 from capture.sim.events import EventGenerator, background_activity, hot_pixels, log_intensity
 from capture.sim.scene import Scene, build_scene
 from capture.sim.trajectory import HandheldTrajectory
@@ -84,14 +91,17 @@ def make_trajectory(cfg: SimConfig, scene: Scene):
 class Renderer:
     """Renders the scene's radiance seen by the simulated camera at any time."""
 
-    def __init__(self, scene: Scene, cam: Camera, traj: HandheldTrajectory) -> None:
-        self.scene, self.cam, self.traj = scene, cam, traj
+    def __init__(
+        self, scene: Scene, cam: Camera, traj: HandheldTrajectory, grey: bool = False
+    ) -> None:
+        self.scene, self.cam, self.traj, self.grey = scene, cam, traj, grey
         self.rays = camera_rays(cam).reshape(-1, 3)
         self._offset_rays: dict[tuple[float, float], np.ndarray] = {}
 
     def __call__(self, t_s: float, offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
         """H x W x 3 float32 linear radiance at t_s seconds from the start, along rays through
-        the pixel centres shifted by ``offset`` pixels (u, v)."""
+        the pixel centres shifted by ``offset`` pixels (u, v); with ``grey``, the mean of the
+        three in each."""
         c2w = self.traj.pose(t_s)
         rays = self.rays
         if offset != (0.0, 0.0):
@@ -101,6 +111,8 @@ class Renderer:
         d = rays @ c2w[:3, :3].T
         rgb, depth = self.scene.render(c2w[:3, 3], d)
         self.last_depth = depth  # [H * W] distance along each ray, metres
+        if self.grey:
+            rgb = np.repeat(rgb.mean(-1, keepdims=True), 3, axis=-1)
         return rgb.reshape(self.cam.height, self.cam.width, 3)
 
 
@@ -111,8 +123,9 @@ def simulate(cfg: SimConfig) -> Simulation:
     scene = _scene(cfg)
     cam = make_camera(cfg)
     traj = make_trajectory(cfg, scene)
-    render = Renderer(scene, cam, traj)
-    chan = channel_map(cam.width, cam.height, "RGGB")
+    mono = cfg.pixel_arrangement == "MONO"
+    render = Renderer(scene, cam, traj, grey=mono)
+    chan = channel_map(cam.width, cam.height, cfg.pixel_arrangement)
     rows, cols = np.indices(chan.shape)
 
     def own_channel(rgb: np.ndarray) -> np.ndarray:
@@ -166,11 +179,11 @@ def simulate(cfg: SimConfig) -> Simulation:
         depths.append(render.last_depth[np.isfinite(render.last_depth)])
         poses.append(traj.pose(t0))
     rec = Recording(
-        camera_name="DAVIS346C_SIM00000",
+        camera_name="DAVIS346_SIM00000" if mono else "DAVIS346C_SIM00000",
         serial="SIM00000",
         width=cam.width,
         height=cam.height,
-        pixel_arrangement="RGGB",
+        pixel_arrangement=cfg.pixel_arrangement,
         frames=np.stack(frames),
         frame_t_us=starts,
         frame_exposure_us=exposures,
@@ -219,16 +232,24 @@ def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.nd
 
 
 def _expose(mean_rgb, dt_s, gain, read_noise, cfg: SimConfig, own_channel, rng) -> np.ndarray:
-    """Mean radiance H x W x 3 over the exposure -> uint8 BGR frame."""
-    x = normalised_exposure(mean_rgb, dt_s, gain)
-    if cfg.mosaic_frames:
+    """Mean radiance H x W x 3 over the exposure -> uint8 frame: BGR, or H x W x 1 for MONO."""
+    mono = cfg.pixel_arrangement == "MONO"
+    x = normalised_exposure(mean_rgb, dt_s, gain, sensitivity(cfg))
+    if cfg.mosaic_frames or mono:
         x = own_channel(x)
     sigma = np.sqrt(np.maximum(x, 0) / cfg.full_well + read_noise**2)
     x = x + rng.normal(0, 1, x.shape) * sigma
     ldr = np.round(apply_crf(cfg.crf, x) * 255).astype(np.uint8)
+    if mono:
+        return ldr[..., None]
     if cfg.mosaic_frames:
         return cv2.cvtColor(ldr, cv2.COLOR_BayerBG2BGR)
     return ldr[..., ::-1].copy()
+
+
+def sensitivity(cfg: SimConfig) -> tuple[float, float, float]:
+    """The sensor's (R, G, B) sensitivity: the colour sensor's white balance, or one for all."""
+    return MONO_BALANCE if cfg.pixel_arrangement == "MONO" else WHITE_BALANCE
 
 
 def _exposure_triggers(starts: np.ndarray, exposures: np.ndarray) -> np.ndarray:
@@ -279,19 +300,19 @@ def write_ground_truth(sim: Simulation, folder: str | Path) -> Path:
     )
     p = sim.config.resolved()
     ln_e = np.linspace(-14.0, 0.0, 281)
-    table = crf_table(sim.config.crf, p["gain"], ln_e)
+    table = crf_table(sim.config.crf, p["gain"], ln_e, sensitivity(sim.config))
     with (tmp / "crf.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["ln_exposure", "r", "g", "b"])
         for le, row in zip(ln_e, table, strict=True):
             w.writerow([f"{le:.4f}"] + [f"{v:.6f}" for v in row])
     meta = {
-        "simulator": "evhdr DAVIS346C simulator",
+        "simulator": f"evhdr {sim.recording.camera_name.split('_')[0]} simulator",
         "settings": sim.config.model_dump(),
         "resolved": p,
         "seed": sim.config.seed,
         "x_white": X_WHITE,
-        "white_balance": list(WHITE_BALANCE),
+        "white_balance": list(sensitivity(sim.config)),
         "scene_aabb": [list(v) for v in sim.scene.aabb],
         "hot_pixels_xy": sim.hot_pixels.tolist(),
         "exposure_unit": "ln_exposure = ln(radiance * exposure seconds)",

@@ -51,6 +51,28 @@ def test_events_agree_with_ground_truth_log_radiance(small_sim):
     assert corr > 0.9
 
 
+def test_a_mono_sensor_sees_the_grey_radiance(tmp_path):
+    """pixel_arrangement MONO: one-channel frames of the grey radiance through the CRF, events
+    of its log changes, a grey ground truth, and a file that reads back as a mono DAVIS346."""
+    from capture.sim.crf import X_WHITE, apply_crf
+    from capture.sim.record import record_simulation
+
+    cfg = SimConfig(width=32, height=24, duration_s=0.3, seed=5, pixel_arrangement="MONO")
+    sim, gt = record_simulation(cfg, tmp_path / "mono.aedat4")
+    back = read_aedat4(tmp_path / "mono.aedat4")
+    assert back.pixel_arrangement == "MONO" and back.camera_name == "DAVIS346_SIM00000"
+    assert back.frames.shape == (back.n_frames, 24, 32, 1)
+    hdr = sim.hdr
+    assert np.array_equal(hdr[..., 0], hdr[..., 1]) and np.array_equal(hdr[..., 0], hdr[..., 2])
+    p = cfg.resolved()
+    # frame 0 of a slow camera against its start's truth: read noise and 8 bits apart
+    want = apply_crf(cfg.crf, p["gain"] * hdr[0, ..., 0] * p["exposure_us"] * 1e-6 / X_WHITE)
+    assert np.median(np.abs(back.frames[0, ..., 0] / 255.0 - want)) < 0.02
+    assert len(back.events) > 0
+    table = np.loadtxt(gt / "crf.csv", delimiter=",", skiprows=1)
+    assert np.array_equal(table[:, 1], table[:, 2]) and np.array_equal(table[:, 1], table[:, 3])
+
+
 def test_deterministic_for_a_seed():
     cfg = SimConfig(width=32, height=24, duration_s=0.2, seed=5)
     a, b = simulate(cfg).recording, simulate(cfg).recording

@@ -196,6 +196,19 @@ def test_event_loss_uses_each_pixels_bayer_channel():
     assert float(event_loss(li, lj, wrong, counts, 0.3)) == pytest.approx(0.09)
 
 
+def test_a_mono_sensors_event_loss_weighs_every_channel():
+    """channel None (a mono DAVIS346): one event says each of the three channels rose by a
+    threshold, so a field that lifted R alone is off on G and B; sample weights still apply."""
+    li, lj = torch.zeros(2, 3), torch.zeros(2, 3)
+    lj[:, 0] = 0.3  # R brightened by one threshold, G and B not
+    one = torch.ones(2)
+    assert float(event_loss(li, lj, None, one, 0.3)) == pytest.approx(2 * 0.09 / 3)
+    every = torch.full((2, 3), 0.3)
+    assert float(event_loss(li, every, None, one, 0.3)) == pytest.approx(0.0, abs=1e-9)
+    w = torch.tensor([2.0, 0.0])
+    assert float(event_loss(li, lj, None, one, 0.3, weight=w)) == pytest.approx(0.06)
+
+
 def test_expected_event_change_matches_the_simulators_pixels():
     """A pixel whose reference level sits at an offset uniform within +-theta fires on average
     expected_event_change(d) / theta events for a change d: checked against the simulator's

@@ -201,6 +201,7 @@ def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
         "quarter-exposure": {"exposure_us": 2500},
         "blur": {"preset": "blur"},
         "under-exposed": {"preset": "under-exposed"},
+        "mono": {"pixel_arrangement": "MONO"},
     }
     also = {"blur": {"poses": {"deblur": True}}}
     for name, sim in changed.items():

@@ -690,3 +690,30 @@ def test_resuming_with_settings_that_build_another_model_is_one_sentence(tiny_da
     cfg = tiny_config(iters=14, event_reading_learned=True)  # wants the reading's weights
     with pytest.raises(EvhdrError, match=r"weights do not fit .* resume with the run's own"):
         train(tiny_dataset["path"], out, cfg, resume=True, progress=False)
+
+
+def test_a_mono_sensors_events_lift_every_channel_of_its_clipped_region(tmp_path):
+    """A mono DAVIS346's pixels all read channel 0 of the channel map, but they see the scene's
+    grey radiance: its events must reach the field's three channels. When they supervised R
+    alone, R rose above the clip where the frames saturate and G and B stayed near it, so the
+    HDR came out red there."""
+    from capture.sim.config import SimConfig
+    from capture.sim.record import record_simulation
+    from reconstruct.dataset import build_dataset
+
+    cfg = SimConfig(width=64, height=48, duration_s=1.0, seed=7, pixel_arrangement="MONO")
+    sim, gt = record_simulation(cfg, tmp_path / "mono.aedat4")
+    build_dataset(tmp_path / "mono.aedat4", gt / "transforms.json", tmp_path / "ds.h5")
+    t = train(tmp_path / "ds.h5", tmp_path / "run", tiny_config(), progress=False)
+    frames = sim.recording.frames[list(VIEWS)][..., 0]
+    sat = frames >= 250
+    assert sat.mean() > 0.02
+    pred = np.stack(_renders(t))[sat]  # [S, 3] radiance where the frames clip
+    ratio = pred.mean(0) / pred.mean()
+    gt_sat = sim.hdr[list(VIEWS)][sat]
+    lift = float(pred.mean() * fit_scale(np.stack(_renders(t)), sim.hdr[list(VIEWS)]))
+    print(
+        f"mono clipped region: channel means over their mean {np.round(ratio, 3)}, "
+        f"scaled level {lift:.3f} against the truth's {gt_sat.mean():.3f}"
+    )
+    assert np.abs(ratio - 1).max() < 0.05
