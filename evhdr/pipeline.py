@@ -3,8 +3,9 @@
 
 A stage is written into ``.<stage>.partial/`` and renamed when complete, with a manifest
 (settings, the keys of what it read, versions, wall time); a folder without a manifest is never
-taken as finished. A stage whose settings and inputs are unchanged is skipped. A killed
-training stage resumes from its checkpoint."""
+taken as finished. A stage whose settings and inputs are unchanged is skipped; when other
+evhdr code made it (an upgrade, a local change), the skip says so, since its results may not
+be this code's. A killed training stage resumes from its checkpoint."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import json
 import shutil
 import time
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
 
 from rich.console import Console
@@ -21,6 +23,7 @@ from capture.errors import EvhdrError
 from evhdr.pipeline_config import PipelineConfig
 
 STAGES = ("record", "poses", "slice", "train", "export", "evaluate", "report")
+CODE_PACKAGES = ("capture", "calibrate", "reconstruct", "evhdr")  # what _code_hash reads
 
 
 @dataclass
@@ -41,6 +44,19 @@ def _sha256(path: Path) -> str:
     from reconstruct.dataset import file_sha256
 
     return file_sha256(path)
+
+
+@cache
+def _code_hash() -> str:
+    """sha256 of evhdr's own source, the .py files of CODE_PACKAGES (their names and bytes):
+    recorded in each stage's manifest. Not part of a stage's key, so that a change to, say,
+    the report does not retrain; a skipped stage made by other code is named instead."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for pkg in CODE_PACKAGES:
+        for f in sorted((root / pkg).rglob("*.py")):
+            h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()
 
 
 def _versions() -> dict:
@@ -78,7 +94,16 @@ class Pipeline:
         if not force and manifest.exists():
             m = json.loads(manifest.read_text())
             if m.get("key") == key:
-                self.console.print(f"[dim]{name:9s} up to date, skipped[/dim]")
+                other = m.get("code") not in (None, _code_hash())  # older manifests lack it
+                self.console.print(
+                    f"[dim]{name:9s} up to date, skipped[/dim]"
+                    + (
+                        f"[yellow] (made by other evhdr code; --from {name} --force redoes "
+                        "it and what follows)[/yellow]"
+                        if other
+                        else ""
+                    )
+                )
                 return StageResult(name, final, key, True, 0.0, m.get("info", {}))
         tmp = self.dir / f".{name}.partial"
         stamp = tmp / ".key"
@@ -98,6 +123,7 @@ class Pipeline:
                     "key": key,
                     "info": info,
                     "versions": _versions(),
+                    "code": _code_hash(),
                     "wall_s": round(wall, 2),
                     "finished_unix": time.time(),
                 },

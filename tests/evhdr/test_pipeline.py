@@ -140,6 +140,22 @@ def test_second_run_skips_every_stage(tiny_pipeline):
     assert res.output.count("up to date, skipped") == 7
 
 
+def test_a_skipped_stage_made_by_other_code_is_named(tiny_pipeline, monkeypatch):
+    """After an upgrade (here: another source hash) the stages are still skipped, since their
+    settings and inputs did not change, but the skip says their results are other code's."""
+    import evhdr.pipeline
+
+    _, path, _ = tiny_pipeline
+    res = CliRunner().invoke(app, ["run", str(path), "--quiet"])
+    assert "other evhdr code" not in res.output, res.output
+    monkeypatch.setattr(evhdr.pipeline, "_code_hash", lambda: "another version")
+    res = CliRunner().invoke(app, ["run", str(path), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("up to date, skipped") == 7
+    assert res.output.count("made by other evhdr code") == 7
+    assert "--from train --force" in res.output
+
+
 def test_a_stage_killed_midway_is_not_taken_as_finished(tiny_pipeline, monkeypatch):
     folder, path, _ = tiny_pipeline
     cfg = load_pipeline(path, "tinier")  # changed train settings: train and later rerun
