@@ -45,7 +45,7 @@ def capture_cmd(
     serial: str | None = typer.Option(None, help="davis: the camera's serial number"),
     frame_interval: str = typer.Option("1/30s", help="davis: time between frames"),
     realtime: bool = typer.Option(False, help="replay: at the recording's own pace"),
-    color_mode: str = typer.Option("DEFAULT", help="davis: DEFAULT or GRAYSCALE"),
+    color_mode: str = typer.Option("DEFAULT", help="davis: DEFAULT, or GRAYSCALE (mono only)"),
     imu: bool = typer.Option(True, help="davis: record the IMU"),
     ba_filter: str | None = typer.Option(None, help="davis: hardware BA filter window, e.g. 2ms"),
 ) -> None:

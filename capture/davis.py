@@ -35,7 +35,10 @@ class CaptureSettings(BaseModel):
     frame_interval_us: int = Field(33_333, gt=0, description="time between frames")
     auto_exposure: bool = Field(False, description="the method needs a known exposure: off")
     color_mode: Literal["DEFAULT", "GRAYSCALE"] = Field(
-        "DEFAULT", description="dv DAVIS ColorMode: DEFAULT (colour) or GRAYSCALE"
+        "DEFAULT",
+        description="dv DAVIS ColorMode: DEFAULT (colour frames on a DAVIS346C, grey on a mono "
+        "DAVIS346) or GRAYSCALE (grey frames; refused on a colour camera, whose events see "
+        "their Bayer channels)",
     )
     imu: bool = Field(True, description="record the IMU")
     ba_filter_us: int | None = Field(
@@ -157,6 +160,12 @@ def capture_davis(
     settings = settings or CaptureSettings()
     dur = parse_duration_us(duration) if duration else None
     camera = open_camera(serial)
+    if settings.color_mode == "GRAYSCALE" and _arrangement(camera) == "RGGB":
+        raise EvhdrError(
+            "colour mode GRAYSCALE (--color-mode, or capture.color_mode) on a colour DAVIS346C "
+            "records grey frames while its events stay on their Bayer channels, which evhdr "
+            "cannot model; record with DEFAULT."
+        )
     reported = apply_settings(camera, settings)
     info = {
         "camera": camera.getCameraName(),

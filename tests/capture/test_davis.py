@@ -149,6 +149,27 @@ def test_fake_camera_capture_applies_settings_and_writes_sidecar(small_sim, tmp_
     assert side["counts"]["events"] == len(expected) and side["stop_reason"] == res.reason
 
 
+def test_grayscale_frames_from_a_colour_camera_are_refused(small_sim, tmp_path):
+    """libcaer's GRAYSCALE frame mode gives grey frames on a colour DAVIS346C, whose events
+    still see their Bayer channels: refused in one sentence before anything is written. A
+    mono camera's frames are grey either way, so there it records."""
+    rec = small_sim["sim"].recording
+    out = tmp_path / "grey.aedat4"
+    grey = CaptureSettings(color_mode="GRAYSCALE")
+    with pytest.raises(EvhdrError, match="GRAYSCALE .* on a colour DAVIS346C"):
+        capture_davis(out, "100ms", settings=grey, open_camera=lambda s: FakeDavis(rec))
+    assert not out.exists() and not out.with_suffix(".json").exists()
+
+    class MonoDavis(FakeDavis):
+        def getPixelArrangementEvents(self):
+            return "MONO"
+
+    res = capture_davis(
+        out, "100ms", settings=grey, open_camera=lambda s: MonoDavis(rec), status=False
+    )
+    assert res.reason == "duration reached" and read_aedat4(out).pixel_arrangement == "MONO"
+
+
 def test_unplug_mid_recording_leaves_a_readable_file(small_sim, tmp_path):
     rec = small_sim["sim"].recording
     out = tmp_path / "unplugged.aedat4"
