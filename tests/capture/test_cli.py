@@ -38,6 +38,15 @@ def test_capture_sim_then_info(tmp_path):
     assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text and "triggers        16" in text
 
 
+def test_a_bad_pixel_arrangement_is_one_sentence_and_writes_nothing(tmp_path):
+    out = tmp_path / "r.aedat4"
+    args = ["capture", "--device", "sim", "--output", str(out), "--pixel-arrangement", "BGGR"]
+    res = runner.invoke(app, [*args, "--resolution", "40x30", "--duration", "300ms"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "--pixel-arrangement: Input should be 'RGGB' or 'MONO'" in res.output
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_info_on_a_bad_file_is_one_line_without_traceback(tmp_path):
     bad = tmp_path / "bad.aedat4"
     bad.write_text("hello")

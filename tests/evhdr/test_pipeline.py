@@ -255,6 +255,10 @@ def test_the_quick_profile_fits_its_schedule_to_its_steps():
             "slice.theta_off_ratio: Input should be less than or equal to 4",
         ),
         (
+            "name: x\nsource: {kind: sim, sim: {pixel_arrangement: BGGR}}\n",
+            "source.sim.pixel_arrangement: Input should be 'RGGB' or 'MONO'",
+        ),
+        (
             "name: x\ntrain: {event_polarity_balance: sometimes}\n",
             "train.event_polarity_balance: Input should be a valid boolean",
         ),
