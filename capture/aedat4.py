@@ -133,14 +133,15 @@ def _read_arrays(path: str) -> dict[str, np.ndarray]:
         if reader.isTriggerStreamAvailable()
         else []
     )
+    guessed = not arrangement
+    if guessed:
+        arrangement = guess_arrangement(images, name)
     frames = _normalise_frames(images, arrangement)
-    if not arrangement:
-        colour = frames is not None and frames.shape[-1] == 3
-        arrangement = "RGGB" if colour or "346C" in name.upper() else "MONO"
     return {
         "camera_name": np.array(name),
         "resolution": np.array(res, dtype=np.int64),
         "arrangement": np.array(arrangement),
+        "arrangement_guessed": np.array(guessed),
         "frames": frames if frames is not None else np.zeros((0, 0, 0, 0), np.uint8),
         "frame_t_us": np.array(ts, dtype=np.int64),
         "frame_exposure_us": np.array(exps, dtype=np.int64),
@@ -148,6 +149,18 @@ def _read_arrays(path: str) -> dict[str, np.ndarray]:
         "imu": imu,
         "triggers": trig,
     }
+
+
+def guess_arrangement(images: list[np.ndarray], camera_name: str) -> str:
+    """The pixel arrangement of a file that does not record it (one not written by evhdr):
+    its frames decide, colour (3 channels) a DAVIS346C's "RGGB" and grey (1) a mono camera's
+    "MONO", so that a file reads the same before and after evhdr rewrites it with the
+    arrangement recorded; without frames the camera's name does ("DAVIS346C" but not libcaer's
+    mono back-side-illuminated "DAVIS346Cbsi")."""
+    if images:
+        return "RGGB" if images[0].ndim == 3 and images[0].shape[-1] == 3 else "MONO"
+    name = camera_name.upper()
+    return "RGGB" if "346C" in name and "346CBSI" not in name else "MONO"
 
 
 def _normalise_frames(images: list[np.ndarray], arrangement: str) -> np.ndarray | None:
@@ -217,6 +230,7 @@ def _recording_from_npz(path: Path) -> Recording:
             width=w,
             height=h,
             pixel_arrangement=str(z["arrangement"]),
+            arrangement_guessed=bool(z["arrangement_guessed"]),
             frames=frames if frames.size else None,
             frame_t_us=z["frame_t_us"],
             frame_exposure_us=z["frame_exposure_us"],

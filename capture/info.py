@@ -26,6 +26,11 @@ def summarize(rec: Recording) -> dict:
         "serial": rec.serial,
         "resolution": f"{rec.width}x{rec.height}",
         "pixel_arrangement": rec.pixel_arrangement,
+        # where it came from: evhdr's key in the file, else (capture.aedat4.guess_arrangement)
+        # the frames' channels, else the camera's name
+        "pixel_arrangement_from": (
+            ("frames" if rec.has_frames else "camera name") if rec.arrangement_guessed else "file"
+        ),
         "streams": streams,
         "start_us": t0,
         "duration_s": round(duration, 6),
@@ -45,10 +50,22 @@ def summarize(rec: Recording) -> dict:
     return out
 
 
+def _arrangement_note(s: dict) -> str:
+    """Why a file that does not record its pixel arrangement is read as it is."""
+    src, colour = s.get("pixel_arrangement_from", "file"), s["pixel_arrangement"] == "RGGB"
+    if src == "frames":
+        kind = "colour frames: a DAVIS346C" if colour else "grey frames: a mono camera"
+        return f" (not recorded in the file; its {kind})"
+    if src == "camera name":
+        return " (not recorded in the file; taken from the camera's name)"
+    return ""
+
+
 def format_summary(s: dict) -> str:
     lines = [
         f"camera          {s['camera']}" + (f" (serial {s['serial']})" if s["serial"] else ""),
-        f"resolution      {s['resolution']}, pixel arrangement {s['pixel_arrangement']}",
+        f"resolution      {s['resolution']}, pixel arrangement {s['pixel_arrangement']}"
+        + _arrangement_note(s),
         f"streams         {', '.join(s['streams']) or 'none'}",
         f"duration        {s['duration_s']:.3f} s",
         f"frames          {s['frames']}"

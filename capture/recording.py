@@ -83,6 +83,7 @@ class Recording:
     events: np.ndarray = field(default_factory=empty_events)  # EVENT_DTYPE, sorted by t
     imu: np.ndarray = field(default_factory=lambda: np.zeros(0, IMU_DTYPE))
     triggers: np.ndarray = field(default_factory=lambda: np.zeros(0, TRIGGER_DTYPE))
+    arrangement_guessed: bool = False  # the file did not say (not written by evhdr)
 
     def __post_init__(self) -> None:
         if self.pixel_arrangement not in PIXEL_ARRANGEMENTS:
@@ -153,4 +154,5 @@ class Recording:
             triggers=self.triggers[
                 (self.triggers["t"] >= start_us) & (self.triggers["t"] < end_us)
             ],
+            arrangement_guessed=self.arrangement_guessed,
         )

@@ -97,6 +97,67 @@ def test_mosaic_frame_is_demosaiced_rggb(tmp_path):
     assert cv2.COLOR_BayerBG2BGR is not None
 
 
+def _foreign_file(path, name, frames):
+    """An .aedat4 written with dv-processing alone, as DV or another tool would: no evhdr key
+    for the pixel arrangement. ``frames`` [N, H, W] or [N, H, W, 3] uint8, or None."""
+    h, w = 6, 8
+    cfg = dv.io.MonoCameraWriter.Config(name)
+    cfg.addEventStream((w, h))
+    if frames is not None:
+        cfg.addFrameStream((w, h))
+    writer = dv.io.MonoCameraWriter(str(path), cfg)
+    for i, img in enumerate(() if frames is None else frames):
+        writer.writeFrame(dv.Frame(1000 * i, 500, 0, 0, img, dv.FrameSource.SENSOR))
+    store = dv.EventStore()
+    store.push_back(100, 1, 1, True)
+    store.push_back(2500, 2, 3, False)
+    writer.writeEvents(store)
+    del writer  # closes the file
+    return path
+
+
+@pytest.mark.parametrize(
+    ("name", "channels", "arrangement"),
+    [
+        ("DAVIS346_00000104", 1, "MONO"),  # DV's name for any DAVIS346, a mono camera's frames
+        ("DAVIS346C_1", 1, "MONO"),  # grey frames decide, whatever the name
+        ("DAVIS346_00000499", 3, "RGGB"),  # DV's colour frames of a DAVIS346C
+        ("DAVIS346C_1", 0, "RGGB"),  # no frames: the name decides
+        ("DAVIS346Cbsi_1", 0, "MONO"),  # libcaer's mono back-side-illuminated chip
+        ("DAVIS346_1", 0, "MONO"),
+    ],
+)
+def test_a_file_without_our_arrangement_reads_alike_before_and_after_a_replay(
+    name, channels, arrangement, tmp_path
+):
+    """A file that does not record its pixel arrangement is guessed from its frames (else its
+    name), and `evhdr info` says so; replaying it writes the guess into the copy, which must
+    then read the same. Before, grey frames from a camera named DAVIS346C read as RGGB with
+    one-channel frames, and the copy, now saying RGGB, had them demosaiced into colour."""
+    rng = np.random.default_rng(0)
+    shape = (2, 6, 8) if channels == 1 else (2, 6, 8, 3)
+    frames = None if channels == 0 else rng.integers(0, 255, shape, dtype=np.uint8)
+    path = _foreign_file(tmp_path / "f.aedat4", name, frames)
+    rec = read_aedat4(path)
+    assert (rec.pixel_arrangement, rec.arrangement_guessed) == (arrangement, True)
+    info = CliRunner().invoke(app, ["info", str(path)])
+    kind = {1: "grey frames", 3: "colour frames", 0: "camera's name"}[channels]
+    assert f"pixel arrangement {arrangement} (not recorded in the file;" in info.output
+    assert kind in info.output
+    replay = ["capture", "--device", "replay", "--input", str(path)]
+    res = CliRunner().invoke(app, [*replay, "--output", str(tmp_path / "r.aedat4")])
+    assert res.exit_code == 0, res.output
+    copy = tmp_path / "r.aedat4"
+    back = read_aedat4(copy)
+    assert (back.pixel_arrangement, back.arrangement_guessed) == (arrangement, False)
+    if frames is None:
+        assert not back.has_frames
+    else:
+        assert np.array_equal(back.frames, rec.frames)
+        assert rec.frames.shape[-1] == channels
+    assert "not recorded" not in CliRunner().invoke(app, ["info", str(copy)]).output
+
+
 @pytest.mark.parametrize(
     "case", ["missing", "folder", "empty", "not_aedat4", "truncated", "truncated_header"]
 )
