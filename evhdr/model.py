@@ -19,6 +19,14 @@ from evhdr.fields import MLPField, TensorVMField
 from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples, weights
 
 RADIANCE_EPS = 1e-6  # floor inside ln R (radiance units)
+# How far (in ln units) the field's log radiance may reach either side of its centre (the
+# median exposure's mid-grey, ``build_model``) before it is rendered: e^30 = 1e13, 260 dB each
+# way, where a DAVIS346's events span about 120 dB and its frames about 56. Nothing in a
+# recording pins a region the frames clip and the events never see, so a field trained
+# without events there drifts up without bound (frames-only on over-exposed desk: ln R 64
+# above the centre by step 5000) until exp overflows float32 (e^88.7) and the loss turns NaN
+# (step 8001 of 10000; studio 8145; session 72). The bound stops the overflow only: ``bounded``.
+LOG_RADIANCE_SPAN = 30.0
 # far bound of the built-in scenes (metres, about 4.6 for both): one scene unit is this fraction
 # of a scene's far bound, so the density defaults keep the meaning they were measured with
 REFERENCE_FAR = 4.6
@@ -39,8 +47,12 @@ class EvHDRModel(nn.Module):
         occupancy_res: int = 64,
         reading: nn.Module | None = None,
         balance: nn.Module | None = None,
+        log_radiance_centre: float = 0.0,
     ) -> None:
         super().__init__()
+        # ln R is rendered within log_radiance_centre +- LOG_RADIANCE_SPAN (not in the state
+        # dict: build_model derives it from the dataset, so checkpoints keep their format)
+        self.log_radiance_centre = float(log_radiance_centre)
         self.field = field
         self.crf = crf or CRF()
         self.reading = reading  # TrainConfig.event_reading_learned's losses.EventReading
@@ -88,6 +100,7 @@ class EvHDRModel(nn.Module):
                 sigma = sigma.index_put((keep,), s)
                 logr = logr.index_put((keep,), lr)
             w = None
+        logr = bounded(logr, self.log_radiance_centre, LOG_RADIANCE_SPAN)
         rad, w = composite(sigma, torch.exp(logr), delta, w=w)
         opacity = w[:, :-1].sum(-1)  # before the backdrop
         return {
@@ -150,3 +163,10 @@ def build_field(
     if kind == "mlp":
         return MLPField(log_radiance_bias=log_radiance_bias)
     raise ValueError(f"unknown field {kind!r}: tensorf or mlp")
+
+
+def bounded(x: torch.Tensor, centre: float, span: float) -> torch.Tensor:
+    """``x`` clamped to centre +- span in the forward pass, its gradient passed through as if
+    unclamped (straight through), so a value beyond the bound still feels what would bring it
+    back. Inside the bound it is ``x`` exactly, values and gradients."""
+    return x + (x.clamp(centre - span, centre + span) - x).detach()

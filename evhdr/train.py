@@ -49,7 +49,7 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
         reading = EventReading(cfg.theta or data.theta, cfg.event_reading_start_slope)
     balance = PolarityBalance() if cfg.event_polarity_balance and cfg.w_event > 0 else None
     occ = max(cfg.occupancy_res, 8)
-    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading, balance)
+    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading, balance, bias)
 
 
 def make_optimizer(cfg: TrainConfig, model: EvHDRModel) -> torch.optim.Optimizer:

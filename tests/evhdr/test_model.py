@@ -1,5 +1,6 @@
 """The model: its rendering does not depend on the unit of the poses, its volume reads the same
-however the CPU splits it, and a chunked render is the whole render."""
+however the CPU splits it, a chunked render is the whole render, and a field drifted beyond
+any exposure still renders finite."""
 
 import copy
 
@@ -7,7 +8,7 @@ import numpy as np
 import torch
 
 from evhdr.fields import TensorVMField
-from evhdr.model import EvHDRModel
+from evhdr.model import LOG_RADIANCE_SPAN, EvHDRModel, bounded
 
 
 def _model(k: float) -> EvHDRModel:
@@ -100,3 +101,32 @@ def test_an_image_rendered_in_chunks_is_the_image_rendered_at_once():
     assert float(whole["radiance"].std()) > 0  # an image with structure, not a flat fill
     assert np.allclose(parts["radiance"], whole["radiance"], rtol=1e-5, atol=1e-7)
     assert np.allclose(parts["depth"], whole["depth"], rtol=1e-5, atol=1e-6)
+
+
+def test_a_field_drifted_beyond_float32s_exp_still_renders_finite_and_can_come_back():
+    """Where the frames clip and no event fires, nothing holds the field's level: frames-only
+    on the over-exposed desk recording drifted to ln R 68 above its centre and its loss turned
+    NaN at step 8001 of 10000 when exp overflowed (session 72). ln R 200 overflows float32's
+    exp unbounded; rendered, it must stay finite, and the gradient must still reach the field
+    (straight through the bound) so that a loss can bring it back."""
+    m = _model(1.0)
+    with torch.no_grad():
+        m.field.mlp[-1].bias.fill_(200.0)  # every sample's ln R about 200
+    o, d = torch.zeros(16, 3), torch.tensor([[0.0, 0.0, 1.0]]).expand(16, 3)
+    out = m.render_rays(o, d, torch.Generator().manual_seed(0))
+    assert torch.isfinite(out["radiance"]).all() and torch.isfinite(out["log_radiance"]).all()
+    assert float(out["log_radiance"].detach().max()) <= LOG_RADIANCE_SPAN + 1e-4  # the centre is 0
+    out["log_radiance"].mean().backward()
+    g = m.field.mlp[-1].bias.grad
+    assert torch.isfinite(g).all() and float(g.sum()) > 0  # descent lowers it
+
+
+def test_the_bound_is_the_identity_inside_it():
+    """Every run that stays within the bound trains bit for bit as before it existed."""
+    x = torch.linspace(-29.9, 29.9, 101, dtype=torch.float32).requires_grad_()
+    y = bounded(x, 0.0, LOG_RADIANCE_SPAN)
+    assert torch.equal(y, x)
+    (gx,) = torch.autograd.grad((y * torch.arange(101.0)).sum(), x)
+    assert torch.equal(gx, torch.arange(101.0))
+    far = bounded(torch.tensor([-100.0, 100.0]), 5.0, 30.0)
+    assert far.tolist() == [-25.0, 35.0]
