@@ -105,10 +105,10 @@ def test_an_image_rendered_in_chunks_is_the_image_rendered_at_once():
 
 def test_a_field_drifted_beyond_float32s_exp_still_renders_finite_and_can_come_back():
     """Where the frames clip and no event fires, nothing holds the field's level: frames-only
-    on the over-exposed desk recording drifted to ln R 68 above its centre and its loss turned
-    NaN at step 8001 of 10000 when exp overflowed (session 72). ln R 200 overflows float32's
-    exp unbounded; rendered, it must stay finite, and the gradient must still reach the field
-    (straight through the bound) so that a loss can bring it back."""
+    on the over-exposed desk recording drifted to ln R 64 above its centre by step 5000 and its
+    loss turned NaN at step 8001 of 10000 when exp overflowed (session 72). ln R 200 overflows
+    float32's exp unbounded; rendered, it must stay finite, and the gradient must still reach
+    the field (straight through the bound) so that a loss can bring it back."""
     m = _model(1.0)
     with torch.no_grad():
         m.field.mlp[-1].bias.fill_(200.0)  # every sample's ln R about 200
