@@ -43,7 +43,12 @@ setting is measured before it becomes a default (e.g. ``--methods ours --set
 event_expected=true --no-extras``); its table says by how much it moves ours, per seed, and
 without ``--no-extras`` it runs the two extra rows too.
 
-Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=..."""
+A run that stops (training's or evaluation's one sentence, e.g. a loss that stays non-finite)
+does not end the suite: its row holds the sentence, its cells read n/a, the block lists it
+under the table, and the suite exits with status 1 after the RESULT line (``failed=``).
+
+Ends with: RESULT ours_nv_psnr=... hdrnerf_nv_psnr=... lead_db=... crf_rms=... wall_min=...
+failed=..."""
 
 from __future__ import annotations
 
@@ -284,11 +289,17 @@ def main() -> None:
     mean = out["mean"]
     ours = mean.get("ours", {}).get("nv_psnr", "n/a")
     hdrn = mean.get("hdrnerf", {}).get("nv_psnr", "n/a")
-    lead = ours - hdrn if isinstance(ours, float) and isinstance(hdrn, float) else "n/a"
+    failed = failed_runs(out)
+    for x in failed:
+        print(f"stopped: {x}")
     print(
-        f"RESULT ours_nv_psnr={_f(ours)} hdrnerf_nv_psnr={_f(hdrn)} lead_db={_f(lead)} "
-        f"crf_rms={_f(mean.get('ours', {}).get('crf_rms', 'n/a'), 4)} wall_min={wall:.1f}"
+        f"RESULT ours_nv_psnr={_f(ours)} hdrnerf_nv_psnr={_f(hdrn)} "
+        f"lead_db={_f(_minus(ours, hdrn))} "
+        f"crf_rms={_f(mean.get('ours', {}).get('crf_rms', 'n/a'), 4)} wall_min={wall:.1f} "
+        f"failed={len(failed)}"
     )
+    if failed:
+        raise SystemExit(1)  # the table is written; the status says it is not whole
 
 
 def _parse_args() -> argparse.Namespace:
@@ -386,7 +397,7 @@ def _train_all(tmp: Path, args, w: int, h: int, budget) -> tuple[list[dict], dic
                     key = f"{scene}-{preset}" + ("-alt" if method == "hdrnerf" else "")
                     ds, gt = _recorded(tmp / key, w, h, **sim)
                     run = tmp / f"{key}-{method}-{seed}"
-                    r = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
+                    r = _tried(ds, gt, run, budget, method, args.size, seed, settings)
                     rows.append({"scene": scene, "dataset": preset, "method": method, **r})
                     print(json.dumps(rows[-1]), flush=True)
         if args.no_extras:
@@ -395,15 +406,25 @@ def _train_all(tmp: Path, args, w: int, h: int, budget) -> tuple[list[dict], dic
         for method in ("ours", CANDIDATE) if settings else ("ours",):
             ds, gt = _recorded(tmp / "gamma5", w, h, scene=first, crf="gamma5")
             run = tmp / f"gamma5-{method}-{seed}"
-            g = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
+            g = _tried(ds, gt, run, budget, method, args.size, seed, settings)
             ds, gt = _recorded(tmp / "quarter", w, h, scene=first, exposure_us=e // 4)
             run = tmp / f"quarter-{method}-{seed}"
-            q = train_eval(ds, gt, run, budget, method, args.size, seed, settings)
+            q = _tried(ds, gt, run, budget, method, args.size, seed, settings)
             into = extra if method == "ours" else extra.setdefault(CANDIDATE, {})
             into.setdefault("gamma5", []).append(g)
             into.setdefault("quarter_exposure", []).append({**q, "exposure_us": e // 4})
             print(json.dumps({"method": method, "gamma5": g, "quarter_exposure": q}), flush=True)
     return rows, extra
+
+
+def _tried(ds: Path, gt: Path, out: Path, budget, method: str, size: str, seed: int, settings):
+    """``train_eval``'s row, or, where training or evaluation stopped with its one sentence,
+    a row that holds the sentence (``failed``), so that one run's failure leaves the others'
+    figures and the table: its cells read n/a and it is listed under the table."""
+    try:
+        return train_eval(ds, gt, out, budget, method, size, seed, settings)
+    except EvhdrError as exc:
+        return {"seed": seed, "failed": str(exc)}
 
 
 def _subset(ap, flag: str, value: str, allowed: tuple[str, ...]) -> tuple[str, ...]:
@@ -546,15 +567,24 @@ def summarise(
     }
 
 
-def lead_of(rows: list[dict], dataset: str, seed: int, of="ours", over="hdrnerf") -> float:
+def lead_of(rows: list[dict], dataset: str, seed: int, of="ours", over="hdrnerf"):
     """``of`` minus ``over`` (default ours minus HDR-NeRF-style), novel-view HDR PSNR, mean
-    over the scenes, for one seed."""
+    over the scenes, for one seed ("n/a" where one side has no figure: its runs failed)."""
 
-    def nv(method: str) -> float:
+    def nv(method: str):
         sel = [r for r in rows if (r["dataset"], r["method"], r["seed"]) == (dataset, method, seed)]
-        return float(np.mean([r["nv_psnr"] for r in sel]))
+        return _mean([r.get("nv_psnr") for r in sel])
 
-    return nv(of) - nv(over)
+    return _minus(nv(of), nv(over))
+
+
+def _minus(a, b):
+    """a - b, or "n/a" where either is not a figure (a run that failed)."""
+    return a - b if isinstance(a, float) and isinstance(b, float) else "n/a"
+
+
+def _signed(v) -> str:
+    return f"{v:+.2f}" if isinstance(v, float) else "n/a"
 
 
 def seeds_of(out: dict) -> range:
@@ -637,28 +667,29 @@ def _target_lines(out: dict) -> list[str]:
         ours = t["ours"]["nv_psnr"]
         line = f"- {d}: ours {_f(ours)} dB input {_f(t['ours']['in_psnr'])} dB (targets 29 / 30)"
         if "hdrnerf" in t:
-            lead = ours - t["hdrnerf"]["nv_psnr"]
-            per_seed = ", ".join(f"{lead_of(out['rows'], d, k):+.2f}" for k in seeds_of(out))
+            lead = _minus(ours, t["hdrnerf"]["nv_psnr"])
+            per_seed = ", ".join(_signed(lead_of(out["rows"], d, k)) for k in seeds_of(out))
             line += (
-                f"; lead over HDR-NeRF-style {lead:+.2f} dB (target +{LEAD_TARGET[d]:.0f}; "
+                f"; lead over HDR-NeRF-style {_signed(lead)} dB (target +{LEAD_TARGET[d]:.0f}; "
                 f"per seed {per_seed})"
             )
         others = [m for m in ("frames", "events") if m in t]
         if others:
-            ahead = all(ours > t[m]["nv_psnr"] for m in others)
+            gaps = [_minus(ours, t[m]["nv_psnr"]) for m in others]
+            ahead = "n/a" if "n/a" in gaps else "yes" if min(gaps) > 0 else "no"
             names = " and ".join(
                 {"frames": "frames-only", "events": "events-only"}[m] for m in others
             )
-            line += f"; ahead of {names}: {'yes' if ahead else 'no'}"
+            line += f"; ahead of {names}: {ahead}"
         if CANDIDATE in t:
-            moved = t[CANDIDATE]["nv_psnr"] - ours
+            moved = _minus(t[CANDIDATE]["nv_psnr"], ours)
             per_seed = ", ".join(
-                f"{lead_of(out['rows'], d, k, CANDIDATE, 'ours'):+.2f}" for k in seeds_of(out)
+                _signed(lead_of(out["rows"], d, k, CANDIDATE, "ours")) for k in seeds_of(out)
             )
             steps = [t["ours"].get("steps", "n/a"), t[CANDIDATE].get("steps", "n/a")]
             line += (
                 f"; with {', '.join(out['settings'])}: {_f(t[CANDIDATE]['nv_psnr'])} dB, "
-                f"{moved:+.2f} dB (per seed {per_seed}; mean training steps: ours "
+                f"{_signed(moved)} dB (per seed {per_seed}; mean training steps: ours "
                 f"{_f(steps[0], 0)}, with the settings {_f(steps[1], 0)})"
             )
         lines.append(line + ".")
@@ -683,24 +714,44 @@ def _extras_of(out: dict, method: str, extra: dict) -> list[str]:
         "",
         f"CRF on a gamma-1/5 recording ({first}, over-exposed"
         f"{'' if method == 'ours' else ', ' + name}): RMS "
-        f"{_f(_mean([x['crf_rms'] for x in g]), 4)} (target 0.02; per seed "
-        f"{', '.join(_f(x['crf_rms'], 4) for x in g)}).",
+        f"{_f(_mean([x.get('crf_rms') for x in g]), 4)} (target 0.02; per seed "
+        f"{', '.join(_f(x.get('crf_rms', 'n/a'), 4) for x in g)}).",
     ]
     base = [
-        r["nv_psnr"]
+        r.get("nv_psnr", "n/a")
         for r in out["rows"]
         if (r["scene"], r["dataset"], r["method"]) == (first, "over-exposed", method)
     ]
     if base:  # the preset exposure's run is in the table only when over-exposed ran
-        diff = [abs(b - x["nv_psnr"]) for b, x in zip(base, q, strict=True)]
+        diff = [_minus(b, x.get("nv_psnr", "n/a")) for b, x in zip(base, q, strict=True)]
+        diff = [abs(x) if isinstance(x, float) else x for x in diff]
         lines.append(
             f"Consistency ({first}, over-exposed, {name}): novel-view HDR PSNR "
             f"{_f(_mean(base))} dB at the preset exposure, "
-            f"{_f(_mean([x['nv_psnr'] for x in q]))} dB at a quarter of it "
+            f"{_f(_mean([x.get('nv_psnr') for x in q]))} dB at a quarter of it "
             f"({q[0]['exposure_us']} us); difference {_f(_mean(diff))} dB (target: within 1 dB; "
             f"per seed {', '.join(_f(x) for x in diff)})."
         )
     return lines
+
+
+def failed_runs(out: dict) -> list[str]:
+    """The runs that stopped (``_tried``): 'scene, dataset, method, seed k: its sentence'."""
+    first = _picked(out)[0][0]
+    runs = [(f"{r['scene']}, {r['dataset']}, {_label(out, r['method'])}", r) for r in out["rows"]]
+    for method, extra in (("ours", out["extra"]), (CANDIDATE, out["extra"].get(CANDIDATE, {}))):
+        for kind in ("gamma5", "quarter_exposure"):
+            name = f"{first}, {kind.replace('_', ' ')}, {_label(out, method)}"
+            runs += [(name, x) for x in extra.get(kind, [])]
+    return [f"{name}, seed {r['seed']}: {r['failed']}" for name, r in runs if "failed" in r]
+
+
+def _failed_lines(out: dict) -> list[str]:
+    failed = failed_runs(out)
+    if not failed:
+        return []
+    head = "Runs that stopped (their cells n/a, left out of the means):"
+    return ["", head, "", *(f"- {x}" for x in failed)]
 
 
 def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
@@ -727,6 +778,7 @@ def write_docs(out: dict, doc: Path = ROOT / "docs" / "benchmarks.md") -> None:
         *_table_lines(out),
         *_target_lines(out),
         *_extra_lines(out),
+        *_failed_lines(out),
         f"<!-- {mark}:end -->",
     ]
     text = doc.read_text()

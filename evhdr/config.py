@@ -274,6 +274,13 @@ class TrainConfig(BaseModel):
         0, ge=0, description="hold out every k-th frame for novel-view tests (0 = none)"
     )
     checkpoint_every: int = Field(500, ge=1, description="steps between checkpoints")
+    nonfinite_skip: int = Field(
+        10,
+        ge=0,
+        description="steps in a row whose loss or gradient is not finite that are skipped (no "
+        "update; the next step draws a new batch) before training stops with the last good "
+        "checkpoint kept; 0 stops at the first. The run's summary counts the skipped steps",
+    )
     seed: int = Field(0, description="random seed")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto = CUDA if present")
     threads: int | None = Field(None, ge=1, description="CPU threads for torch; None = default")

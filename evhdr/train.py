@@ -333,6 +333,8 @@ class Trainer:
                 source=str(dataset),
             )
         self.history: list[dict] = []
+        self.last: dict[str, float] = {}  # the last good step's loss terms
+        self.skipped, self._skips_in_a_row = 0, 0  # TrainConfig.nonfinite_skip
 
     # --- checkpoints -------------------------------------------------------------------
     def save(self) -> Path:
@@ -350,6 +352,7 @@ class Trainer:
             "history": self.history,
             "w_dist": self.w_dist,
             "w_event": self.w_event,
+            "skipped": self.skipped,
         }
         tmp = self.out / (CHECKPOINT + ".partial")
         torch.save(state, tmp)
@@ -376,6 +379,7 @@ class Trainer:
         self.model.grid.occupied = state["grid"].to(self.device)
         self.model.use_grid = state["use_grid"]
         self.history = state.get("history", [])
+        self.skipped = state.get("skipped", 0)  # saved since session 73
         # the weights the run was trained with: a checkpoint from before dist_follows_level
         # (event_follows_level) has none, and was trained with the fixed weight
         self.w_dist = state.get("w_dist", self.cfg.w_dist)
@@ -424,17 +428,36 @@ class Trainer:
         loss = self._with_regularisers(
             weight_e * l_e + cfg.w_frame * l_c + cfg.w_unit * l_u, x, out
         )
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"loss became {float(loss.detach())} at step {self.step}")
         self.opt.zero_grad(set_to_none=True)
+        if not torch.isfinite(loss):
+            return self._skip(f"loss became {float(loss.detach())}")
         loss.backward()
+        grads = [p.grad for p in m.parameters() if p.grad is not None]
+        if not torch.isfinite(torch.nn.utils.get_total_norm(grads)):
+            return self._skip("the gradient became non-finite")
         self.opt.step()
         self.step += 1
+        self._skips_in_a_row = 0
         self.last = {
             k: float(v.detach())
             for k, v in (("loss", loss), ("L_e", l_e), ("L_c", l_c), ("L_u", l_u))
         }
         return self.last
+
+    def _skip(self, what: str) -> dict[str, float]:
+        """A step whose loss or gradient is not finite changes no weight (TrainConfig.
+        nonfinite_skip): it is counted and passed over, so the next step draws another batch;
+        more than nonfinite_skip of them in a row raise FloatingPointError. Returns the last
+        good step's terms, with "skipped" set."""
+        self.step += 1
+        self.skipped += 1
+        self._skips_in_a_row += 1
+        if self._skips_in_a_row > self.cfg.nonfinite_skip:
+            row = self._skips_in_a_row
+            raise FloatingPointError(
+                f"{what} at step {self.step - 1}" + (f" ({row} steps in a row)" if row > 1 else "")
+            )
+        return {**self.last, "skipped": 1.0}
 
     def _follow_schedule(self, g: torch.Generator) -> None:
         """What the step number asks for before the batch: a fresh occupancy grid every
@@ -490,7 +513,7 @@ class Trainer:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.yaml").write_text(yaml.safe_dump(cfg.model_dump(), sort_keys=False))
         bar = _Progress(cfg.iters, self.step, enabled=progress)
-        last = {}
+        last: dict[str, float] = {}
         start_wall = time.monotonic() - self.elapsed
         first_loss = None
         if self.step == 0:
@@ -506,8 +529,8 @@ class Trainer:
                         f"training stopped: {exc}; the last good checkpoint is "
                         f"kept in {self.out / CHECKPOINT} (try a lower lr)."
                     ) from None
-                first_loss = first_loss or last["loss"]
-                if last["loss"] > 1e4 * max(first_loss, 1e-3):
+                first_loss = first_loss or last.get("loss")
+                if "skipped" not in last and last["loss"] > 1e4 * max(first_loss, 1e-3):
                     raise EvhdrError(
                         f"training stopped: the loss exploded to {last['loss']:.3g}"
                         f" at step {self.step}; the last good checkpoint is kept in"
@@ -530,7 +553,7 @@ class Trainer:
         # w_dist, w_event: the weights this run trained with (the rules' choice, not the config's)
         summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2)}
         summary.update(w_dist=self.w_dist, w_event=self.w_event)
-        summary.update(last)
+        summary.update(self.last, skipped_steps=self.skipped)  # TrainConfig.nonfinite_skip
         if self.model.reading is not None:  # TrainConfig.event_reading_learned
             summary["event_reading"] = self.model.reading.summary()
         if self.model.balance is not None:  # TrainConfig.event_polarity_balance

@@ -391,3 +391,51 @@ def test_ours_learns_its_reading_of_the_counts_and_the_baselines_do_not():
             assert not suite.train_config(method, size, (10, None)).event_reading_learned, method
     plain = suite.train_config(suite.CANDIDATE, "quick", (10, None), 0, {"event_expected": True})
     assert plain.event_expected and not plain.event_reading_learned
+
+
+def test_a_run_that_stops_leaves_a_row_with_its_sentence(tmp_path):
+    """Training that stops (here: every loss NaN, from a corrupted blur map) gives a row with
+    training's sentence instead of ending the suite with a traceback."""
+    import h5py
+    import numpy as np
+
+    ds, gt = suite.record(tmp_path / "rec", 32, 24, scene="desk", preset="blur")
+    with h5py.File(ds, "r+") as f:
+        f["intra/eexp"][...] = np.nan
+    row = suite._tried(ds, gt, tmp_path / "run", (40, None), "ours", "quick", 3, {})
+    assert row["seed"] == 3 and row["failed"].startswith("training stopped: loss became nan")
+
+
+def test_a_failed_run_reads_n_a_and_is_listed_while_the_rest_stays(tmp_path):
+    rows = _rows()
+    i = next(
+        i
+        for i, r in enumerate(rows)
+        if (r["scene"], r["dataset"], r["method"], r["seed"]) == ("desk", "blur", "hdrnerf", 1)
+    )
+    rows[i] = {**{k: rows[i][k] for k in ("scene", "dataset", "method", "seed")}, "failed": "x."}
+    extra = {
+        "gamma5": [{"crf_rms": 0.021}, {"seed": 1, "failed": "y."}],
+        "quarter_exposure": EXTRA["quarter_exposure"],
+    }
+    out = suite.summarise(rows, extra, "quick", 96, 72, (400, None), 60.0, seeds=2)
+    assert suite.failed_runs(out) == [
+        "desk, blur, HDR-NeRF-style (frames, 2 exposures), seed 1: x.",
+        "desk, gamma5, EvHDR-NeRF (ours), seed 1: y.",
+    ]
+    # blur, HDR-NeRF-style: seed 0's two scenes (21.0, 19.0) and seed 1's studio alone (20.5)
+    assert out["table"]["blur/hdrnerf"]["nv_psnr"] == pytest.approx(20.1666667)
+    assert suite.lead_of(rows, "blur", 1) == pytest.approx(22.0 - 20.5)
+    assert suite.lead_of(rows, "blur", 0) == pytest.approx(4.0)
+    doc = tmp_path / "benchmarks.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(out, doc)
+    text = doc.read_text()
+    assert "Runs that stopped (their cells n/a, left out of the means):" in text
+    assert "- desk, blur, HDR-NeRF-style (frames, 2 exposures), seed 1: x." in text
+    assert "RMS 0.0210 (target 0.02; per seed 0.0210, n/a)" in text
+    # a method with no figure at all for a seed: its lead is n/a, not a traceback
+    gone = [r for r in rows if not (r["method"] == "hdrnerf" and r["seed"] == 1)]
+    assert suite.lead_of(gone, "blur", 1) == "n/a"
+    suite.write_docs(suite.summarise(gone, extra, "quick", 96, 72, (400, None), 6.0, seeds=2), doc)
+    assert "per seed +4.00, n/a)" in doc.read_text()

@@ -145,8 +145,29 @@ def test_nan_loss_stops_with_message_and_keeps_checkpoint(tiny_dataset, tmp_path
     with pytest.raises(EvhdrError, match="training stopped: loss became nan") as err:
         train(bad, tmp_path / "boom", cfg, progress=False)
     assert "last good checkpoint" in str(err.value)
+    assert "at step 10 (11 steps in a row)" in str(err.value)  # nonfinite_skip = 10 passed over
     state = torch.load(tmp_path / "boom" / "checkpoint.pt", weights_only=False)
     assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
+
+
+def test_a_step_with_a_nan_loss_is_skipped_and_training_goes_on(tiny_dataset, tmp_path):
+    import shutil
+
+    import h5py
+
+    bad = tmp_path / "speckled.h5"
+    shutil.copy(tiny_dataset["path"], bad)
+    with h5py.File(bad, "r+") as f:  # 0.1% of the blur map NaN: a batch that draws one is NaN
+        e = f["intra/eexp"][...]
+        e[np.random.default_rng(0).random(e.shape) < 1e-3] = np.nan
+        f["intra/eexp"][...] = e
+    cfg = tiny_config(iters=30, upsample_at=[])
+    t = train(bad, tmp_path / "run", cfg, progress=False)
+    summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
+    assert t.step == 30 and 0 < t.skipped < 30 and summary["skipped_steps"] == t.skipped
+    assert np.isfinite(summary["loss"])  # the last good step's, not a NaN
+    params = t.model.state_dict().values()
+    assert all(torch.isfinite(v).all() for v in params if v.is_floating_point())
 
 
 def test_render_writes_exr_that_reads_back(full_run, tmp_path):
