@@ -427,15 +427,20 @@ def test_a_failed_run_reads_n_a_and_is_listed_while_the_rest_stays(tmp_path):
     assert out["table"]["blur/hdrnerf"]["nv_psnr"] == pytest.approx(20.1666667)
     assert suite.lead_of(rows, "blur", 1) == pytest.approx(22.0 - 20.5)
     assert suite.lead_of(rows, "blur", 0) == pytest.approx(4.0)
-    doc = tmp_path / "benchmarks.md"
-    doc.write_text("# Benchmarks\n")
-    suite.write_docs(out, doc)
-    text = doc.read_text()
+    text = _block_of(out, tmp_path)
     assert "Runs that stopped (their cells n/a, left out of the means):" in text
     assert "- desk, blur, HDR-NeRF-style (frames, 2 exposures), seed 1: x." in text
     assert "RMS 0.0210 (target 0.02; per seed 0.0210, n/a)" in text
     # a method with no figure at all for a seed: its lead is n/a, not a traceback
     gone = [r for r in rows if not (r["method"] == "hdrnerf" and r["seed"] == 1)]
     assert suite.lead_of(gone, "blur", 1) == "n/a"
-    suite.write_docs(suite.summarise(gone, extra, "quick", 96, 72, (400, None), 6.0, seeds=2), doc)
-    assert "per seed +4.00, n/a)" in doc.read_text()
+    out = suite.summarise(gone, extra, "quick", 96, 72, (400, None), 6.0, seeds=2)
+    assert "per seed +4.00, n/a)" in _block_of(out, tmp_path)
+
+
+def _block_of(out: dict, tmp_path) -> str:
+    """The block write_docs writes for ``out`` into a fresh benchmarks.md."""
+    doc = tmp_path / "fresh.md"
+    doc.write_text("# Benchmarks\n")
+    suite.write_docs(out, doc)
+    return doc.read_text()
