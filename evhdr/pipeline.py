@@ -239,7 +239,7 @@ class Pipeline:
         t = train(
             slice_dir / "dataset.h5", tmp, self.cfg.train, resume=resume, progress=self.progress
         )
-        used = {"w_dist": t.w_dist, "w_event": t.w_event}
+        used = {"w_dist": t.w_dist, "w_event": t.w_event, "skipped_steps": t.skipped}
         return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), **used, **t.last}
 
     def export(self, tmp: Path, slice_dir: Path, train_dir: Path) -> dict:

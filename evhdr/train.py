@@ -621,6 +621,12 @@ def train(
     else:
         t = Trainer(dataset, out, cfg)
     t.fit(progress=progress, callback=callback)
+    if t.skipped:  # TrainConfig.nonfinite_skip
+        print(
+            f"warning: {t.skipped} of {t.step} training steps were skipped, their loss or "
+            "gradient not finite (train_summary.json: skipped_steps); if many, train with a "
+            "lower lr"
+        )
     return t
 
 

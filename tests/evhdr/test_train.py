@@ -150,7 +150,7 @@ def test_nan_loss_stops_with_message_and_keeps_checkpoint(tiny_dataset, tmp_path
     assert all(torch.isfinite(v).all() for v in state["model"].values() if v.is_floating_point())
 
 
-def test_a_step_with_a_nan_loss_is_skipped_and_training_goes_on(tiny_dataset, tmp_path):
+def test_a_step_with_a_nan_loss_is_skipped_and_training_goes_on(tiny_dataset, tmp_path, capsys):
     import shutil
 
     import h5py
@@ -166,6 +166,7 @@ def test_a_step_with_a_nan_loss_is_skipped_and_training_goes_on(tiny_dataset, tm
     summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
     assert t.step == 30 and 0 < t.skipped < 30 and summary["skipped_steps"] == t.skipped
     assert np.isfinite(summary["loss"])  # the last good step's, not a NaN
+    assert f"warning: {t.skipped} of 30 training steps were skipped" in capsys.readouterr().out
     params = t.model.state_dict().values()
     assert all(torch.isfinite(v).all() for v in params if v.is_floating_point())
 
