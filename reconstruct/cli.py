@@ -19,7 +19,9 @@ def slice_cmd(
     poses: Path = typer.Option(..., "--poses", help="transforms.json or TUM trajectory"),
     out: Path = typer.Option(..., "--out", help="the dataset .h5 to write"),
     camera: Path | None = typer.Option(None, "--camera", help="camera.json (else from poses)"),
-    theta: float = typer.Option(0.3, help="contrast threshold for E_exp"),
+    theta: float = typer.Option(
+        0.3, help="the sensor's contrast threshold (log units), for E_exp and for L_e"
+    ),
     theta_off_ratio: float = typer.Option(
         1.0, help="OFF threshold over ON for E_exp (a run's polarity_balance.off_over_on)"
     ),

@@ -10,7 +10,15 @@ from pydantic import BaseModel, ConfigDict, Field
 class SliceConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    theta: float = Field(0.3, gt=0, description="contrast threshold used for E_exp (log units)")
+    theta: float = Field(
+        0.3,
+        gt=0,
+        description="the sensor's mean contrast threshold (log units), for E_exp and stored "
+        "with the dataset for L_e (TrainConfig.theta None): it sets the field's log contrast, "
+        "which frames of one exposure cannot tell, so give the sensor's own (the default "
+        "recording made with 0.45: 30.87 dB sliced at 0.45, 23.17 at 0.3; docs/benchmarks.md, "
+        "'A sensor whose threshold is not the one given')",
+    )
     theta_off_ratio: float = Field(
         1.0,
         ge=0.25,
