@@ -77,8 +77,9 @@ class TrainConfig(BaseModel):
         None,
         gt=0,
         description="wall-time budget in minutes; stops when spent, and the lr decays over "
-        "whichever of iters and minutes runs out first (a timed run is then not bit-for-bit "
-        "repeatable)",
+        "whichever of iters and minutes runs out first, the minutes counted from their first 5% "
+        "on (train.TIME_GRACE: start-up time sets no lr), so a run that ends on its iters with "
+        "that to spare repeats bit for bit, and one the clock ends or paces does not",
     )
     lr: float | None = Field(
         None,

@@ -88,12 +88,22 @@ def level_factor(level: float, full_level: float) -> float:
     return min(1.0, level / full_level) ** 2
 
 
+TIME_GRACE = 0.05  # the share of a wall-time budget that the clock's share of the run leaves out
+
+
 def progress(cfg: TrainConfig, step: int, elapsed_s: float) -> float:
     """How far through its budget a run is, in [0, 1]: the larger of the step fraction and,
-    with a wall-time budget, the time fraction (so the lr has decayed when either runs out)."""
+    with a wall-time budget, the time fraction (so the lr has decayed when either runs out).
+
+    The time fraction counts from TIME_GRACE of the budget on: (t - grace) / (1 - grace), t =
+    elapsed / budget. The first steps' time is mostly start-up (the first checkpoint and pass);
+    where the bare t outran the step fraction there by a few hundredths of a second it set one
+    step's lr, and runs that end on their steps landed apart (the default pipeline, 31.59-31.75
+    dB). With the grace a run with that time to spare follows its steps and repeats exactly."""
     f = step / max(cfg.iters, 1)
     if cfg.minutes:
-        f = max(f, elapsed_s / (cfg.minutes * 60))
+        t = elapsed_s / (cfg.minutes * 60)
+        f = max(f, (t - TIME_GRACE) / (1 - TIME_GRACE))
     return min(f, 1.0)
 
 

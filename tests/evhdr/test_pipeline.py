@@ -83,6 +83,7 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     summary = json.loads((run / "train" / "train_summary.json").read_text())
     info = json.loads((run / "train" / "manifest.json").read_text())["info"]
     assert summary["w_dist"] == info["w_dist"] > 0
+    assert summary["skipped_steps"] == info["skipped_steps"] == 0  # non-finite steps passed over
     assert f"<th>distortion weight used</th><td>{info['w_dist']:.3g}</td>" in html
     # the share of pixels whose HDR is only a lower bound (clipped throughout, silent)
     with h5py.File(run / "slice" / "dataset.h5") as f:

@@ -195,9 +195,39 @@ def test_lr_follows_the_budget_that_runs_out_first():
     steps_only = tiny_config(iters=100)
     assert progress(steps_only, 50, 1e6) == 0.5  # no wall-time budget: steps alone
     timed = tiny_config(iters=100, minutes=1.0)
-    assert progress(timed, 10, 30.0) == 0.5  # half the minute is gone
+    assert progress(timed, 10, 30.0) == pytest.approx(0.45 / 0.95)  # half the minute is gone
     assert progress(timed, 80, 30.0) == 0.8
     assert progress(timed, 10, 600.0) == 1.0
+    # the first 5% of the minutes (3 s) are start-up's: that time sets no lr
+    assert progress(timed, 1, 2.9) == 0.01
+    by_time = tiny_config(iters=10**9, minutes=1.0)  # a time budget alone still decays fully
+    assert progress(by_time, 5, 3.0) == 5e-9 and progress(by_time, 9, 60.0) == 1.0
+
+
+def test_a_slow_start_sets_no_lr_of_a_timed_run_that_ends_on_its_steps(
+    tiny_dataset, tmp_path, monkeypatch
+):
+    """The default pipeline's spread (31.59-31.75 dB from run to run): when the first save
+    and step took longer than minutes * 60 / iters, the clock set the first steps' lr. A start
+    of 2.9 s (in a 60 s budget, 40 steps) now leaves the run on its steps, bit for bit."""
+    from evhdr.train import Trainer
+
+    cfg = tiny_config(iters=40, upsample_at=[8], event_warmup=(0, 5), seed=3)
+    steps = train(tiny_dataset["path"], tmp_path / "steps", cfg, progress=False)
+    clock = {"now": 0.0}
+    monkeypatch.setattr("evhdr.train.time.monotonic", lambda: clock["now"])
+    save = Trainer.save
+
+    def slow_first_save(self):
+        clock["now"] += 2.9 if self.step == 0 else 0.0
+        return save(self)
+
+    monkeypatch.setattr(Trainer, "save", slow_first_save)
+    timed = cfg.model_copy(update={"minutes": 1.0})
+    slow = train(tiny_dataset["path"], tmp_path / "timed", timed, progress=False)
+    assert slow.elapsed == pytest.approx(2.9) and slow.step == 40
+    sa, sb = steps.model.state_dict(), slow.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
 def test_a_callbacks_time_is_not_training_time(tiny_dataset, tmp_path, monkeypatch):
