@@ -16,7 +16,7 @@ source:
     seed: 0
   # with kind: davis, the camera settings (capture/davis.py, CaptureSettings):
   # capture: {exposure_us: 10000, frame_interval_us: 33333, color_mode: DEFAULT, imu: true,
-  #           ba_filter_us: null, biases: {}}
+  #           ba_filter_us: null, biases: {}, alternate_exposure: 1.0, alternate_period: 1}
   # serial: null
 calibration:
   camera: null         # null with a simulated source: the simulator's intrinsics

@@ -39,6 +39,10 @@ def capture_cmd(
     seed: int = typer.Option(0, help="sim: random seed"),
     crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5 or smooth"),
     exposure: str | None = typer.Option(None, help="sim: exposure, e.g. 10ms (preset's if unset)"),
+    alternate_exposure: float = typer.Option(
+        1.0, help="sim, davis: exposure multiplier of every other block of frames (1 = one)"
+    ),
+    alternate_period: int = typer.Option(1, help="sim, davis: frames per exposure block"),
     hot_pixels: int = typer.Option(0, help="sim: hot-pixel sites, single or paired (0 = none)"),
     pixel_arrangement: str = typer.Option("RGGB", help="sim: RGGB (DAVIS346C) or MONO (DAVIS346)"),
     gt: Path | None = typer.Option(None, help="sim: ground-truth folder (<output stem>_gt)"),
@@ -50,8 +54,9 @@ def capture_cmd(
     ba_filter: str | None = typer.Option(None, help="davis: hardware BA filter window, e.g. 2ms"),
 ) -> None:
     """Record a DAVIS346C, replay a recording, or simulate one with ground truth."""
+    alternate = dict(alternate_exposure=alternate_exposure, alternate_period=alternate_period)
     if device is Device.sim:
-        sim = dict(preset=preset, scene=scene, board=board, seed=seed, crf=crf)
+        sim = dict(preset=preset, scene=scene, board=board, seed=seed, crf=crf, **alternate)
         sim["pixel_arrangement"] = pixel_arrangement
         _simulate(output, gt, duration, exposure, resolution, hot_pixels, sim)
     elif device is Device.replay:
@@ -61,7 +66,7 @@ def capture_cmd(
             raise EvhdrError("--device replay needs --input RECORDING.aedat4.")
         replay_to_file(input, output, start, duration, realtime=realtime)
     else:
-        davis = dict(color_mode=color_mode, imu=imu)
+        davis = dict(color_mode=color_mode, imu=imu, **alternate)
         _record_davis(output, duration, serial, exposure, frame_interval, ba_filter, davis)
 
 

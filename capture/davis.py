@@ -12,11 +12,12 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from capture.aedat4 import events_from_dv, imu_from_dv, triggers_from_dv
 from capture.errors import EvhdrError
 from capture.live import CaptureResult, Chunk, StopFlag, capture_loop, write_sidecar
+from capture.recording import block_exposure_us
 
 INIVATION_VENDOR = 0x152A
 UDEV_RULE = (
@@ -32,6 +33,17 @@ class CaptureSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     exposure_us: int = Field(10_000, gt=0, description="fixed exposure (auto-exposure is off)")
+    alternate_exposure: float = Field(
+        1.0,
+        gt=0,
+        description="exposure multiplier of every other block of alternate_period frames, set "
+        "on the camera after each block (1 = one exposure): frames at two exposures, as the "
+        "HDR-NeRF-style baseline needs; each frame's exposure is recorded as the camera reports "
+        "it, so a setting that lands a frame late changes no label",
+    )
+    alternate_period: int = Field(
+        1, ge=1, description="frames per exposure block (2: every other frame alternates too)"
+    )
     frame_interval_us: int = Field(33_333, gt=0, description="time between frames")
     auto_exposure: bool = Field(False, description="the method needs a known exposure: off")
     color_mode: Literal["DEFAULT", "GRAYSCALE"] = Field(
@@ -48,6 +60,15 @@ class CaptureSettings(BaseModel):
         default_factory=dict,
         description="DAVIS346 coarse/fine biases by dv name, e.g. {'OnBn': [5, 255]}",
     )
+
+    @model_validator(mode="after")
+    def _one_exposure_rule(self) -> CaptureSettings:
+        if self.auto_exposure and self.alternate_exposure != 1.0:
+            raise ValueError(
+                "auto_exposure and alternate_exposure exclude each other: alternating exposures "
+                "are set by evhdr, so leave auto-exposure off"
+            )
+        return self
 
 
 def open_davis(serial: str | None = None):
@@ -98,10 +119,13 @@ def apply_settings(camera, s: CaptureSettings) -> dict:
 
 
 class DavisSource:
-    """The capture loop's Source over a dv-processing camera."""
+    """The capture loop's Source over a dv-processing camera; with ``settings`` that alternate
+    the exposure, it sets the next frame's exposure after each frame it reads."""
 
-    def __init__(self, camera) -> None:
+    def __init__(self, camera, settings: CaptureSettings | None = None) -> None:
         self.camera = camera
+        self.settings = settings or CaptureSettings()
+        self.frames_read = 0
         self.camera_name = camera.getCameraName()
         w, h = camera.getEventResolution()
         self.width, self.height = int(w), int(h)
@@ -120,6 +144,7 @@ class DavisSource:
             frames.append(
                 (np.asarray(f.image), int(f.timestamp), f.exposure // timedelta(microseconds=1))
             )
+            self._next_exposure()
         imu = [m for b in iter(cam.getNextImuBatch, None) for m in b]
         trig = [t for b in iter(cam.getNextTriggerBatch, None) for t in b]
         if not (ev or frames or imu or trig):
@@ -133,6 +158,15 @@ class DavisSource:
 
     def end_reason(self) -> str:
         return self._reason
+
+    def _next_exposure(self) -> None:
+        """After a frame: the exposure of the next frame's block, set where it changes."""
+        s, k = self.settings, self.frames_read
+        self.frames_read += 1
+        if s.alternate_exposure == 1.0 or (k + 1) % s.alternate_period:
+            return
+        us = block_exposure_us(k + 1, s.exposure_us, s.alternate_exposure, s.alternate_period)
+        self.camera.setExposureDuration(timedelta(microseconds=us))
 
 
 def _arrangement(camera) -> str:
@@ -180,7 +214,7 @@ def capture_davis(
     usb = str(info["usb"]).upper()  # dv's libusb_speed: ...HIGH = USB 2, ...SUPER = USB 3
     if "HIGH" in usb or "FULL" in usb:
         print("warning: the camera is on a USB 2 link; use a USB 3 port to avoid dropped data.")
-    source = DavisSource(camera)
+    source = DavisSource(camera, settings)
     with StopFlag() as stop:
         result = capture_loop(source, output, dur, stop, status=status)
     write_sidecar(result, info)

@@ -55,6 +55,14 @@ def polarity_steps(theta: float, off_ratio: float) -> tuple[float, float]:
     return 2 * theta / (1 + off_ratio), 2 * theta * off_ratio / (1 + off_ratio)
 
 
+def block_exposure_us(k: int, exposure_us: int, multiplier: float, period: int) -> int:
+    """Exposure of frame ``k`` (from 0) when every other block of ``period`` frames is taken
+    at ``multiplier`` times ``exposure_us`` (the first block at ``exposure_us``): the
+    simulator's and the camera's alternating exposures."""
+    longer = (k // period) % 2 == 1
+    return int(round(exposure_us * (multiplier if longer else 1.0)))
+
+
 def channel_map(width: int, height: int, arrangement: str = "RGGB") -> np.ndarray:
     """H x W int8 map of the RGB channel each pixel's events see."""
     ys, xs = np.mgrid[0:height, 0:width]

@@ -26,6 +26,7 @@ from capture.recording import (
     TRIGGER_EXPOSURE_END,
     TRIGGER_EXPOSURE_START,
     Recording,
+    block_exposure_us,
     channel_map,
 )
 from capture.sim.config import SimConfig
@@ -214,8 +215,7 @@ def _frame_schedule(cfg: SimConfig, exposure_us: int) -> tuple[np.ndarray, np.nd
     starts, exps = [], []
     k = 0
     while True:
-        longer = (k // cfg.alternate_period) % 2 == 1
-        e = int(round(exposure_us * (cfg.alternate_exposure if longer else 1.0)))
+        e = block_exposure_us(k, exposure_us, cfg.alternate_exposure, cfg.alternate_period)
         s = cfg.start_us + FIRST_FRAME_US + int(round(k * period))
         if s + e > cfg.start_us + cfg.duration_s * 1e6:
             break

@@ -38,6 +38,19 @@ def test_capture_sim_then_info(tmp_path):
     assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text and "triggers        16" in text
 
 
+def test_capture_sim_alternates_exposures_when_asked(tmp_path):
+    out = tmp_path / "alt.aedat4"
+    args = ["capture", "--device", "sim", "--output", str(out), "--resolution", "40x30"]
+    args += ["--duration", "300ms", "--exposure", "8ms", "--alternate-exposure", "2"]
+    res = runner.invoke(app, [*args, "--alternate-period", "2"])
+    assert res.exit_code == 0, res.output
+    info = json.loads(runner.invoke(app, ["info", str(out), "--json"]).output)
+    assert info["exposure_us"] == [8000, 16000]
+    res = runner.invoke(app, [*args, "--alternate-period", "0"])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "--alternate-period: Input should be greater than or equal to 1" in res.output
+
+
 def test_a_bad_pixel_arrangement_is_one_sentence_and_writes_nothing(tmp_path):
     out = tmp_path / "r.aedat4"
     args = ["capture", "--device", "sim", "--output", str(out), "--pixel-arrangement", "BGGR"]

@@ -17,6 +17,7 @@ from capture.aedat4 import read_aedat4, to_event_store
 from capture.davis import CaptureSettings, _open_error, capture_davis, open_davis
 from capture.errors import EvhdrError
 from capture.live import StopFlag
+from capture.recording import block_exposure_us
 from capture.sim.config import SimConfig
 from capture.sim.record import record_simulation
 from evhdr.cli import app
@@ -147,6 +148,41 @@ def test_fake_camera_capture_applies_settings_and_writes_sidecar(small_sim, tmp_
     side = json.loads(out.with_suffix(".json").read_text())
     assert side["settings_reported"]["exposure_us"] == 8000 and side["serial"] == "FAKE01"
     assert side["counts"]["events"] == len(expected) and side["stop_reason"] == res.reason
+
+
+class ExposingDavis(FakeDavis):
+    """Exposes each frame for the duration set on it when the frame is served, as the camera
+    reports it in Frame.exposure."""
+
+    def getNextFrame(self):
+        f = super().getNextFrame()
+        if f is None:
+            return None
+        us = self.exposure // timedelta(microseconds=1)
+        return dv.Frame(f.timestamp, us, 0, 0, f.image, dv.FrameSource.SENSOR)
+
+
+@pytest.mark.parametrize("period", [1, 2])
+def test_alternating_exposures_are_set_on_the_camera_and_recorded(small_sim, tmp_path, period):
+    """HDR-NeRF-style input from a real camera: every other block of frames at twice the
+    exposure, set on the camera after each block; each frame's own exposure is recorded."""
+    rec = small_sim["sim"].recording
+    out = tmp_path / "alt.aedat4"
+    settings = CaptureSettings(exposure_us=8000, alternate_exposure=2.0, alternate_period=period)
+    cam = ExposingDavis(rec)
+    capture_davis(out, "500ms", settings=settings, open_camera=lambda s: cam, status=False)
+    back = read_aedat4(out)
+    assert back.n_frames >= 8
+    want = [block_exposure_us(k, 8000, 2.0, period) for k in range(back.n_frames)]
+    assert back.frame_exposure_us.tolist() == want and want[period] == 16_000
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["settings_asked"]["alternate_exposure"] == 2.0
+
+
+def test_auto_exposure_and_alternating_exposures_are_refused_together():
+    with pytest.raises(ValueError, match="auto_exposure and alternate_exposure exclude each other"):
+        CaptureSettings(auto_exposure=True, alternate_exposure=2.0)
+    assert CaptureSettings(auto_exposure=True).alternate_exposure == 1.0
 
 
 def test_grayscale_frames_from_a_colour_camera_are_refused(small_sim, tmp_path):
