@@ -21,7 +21,9 @@ def train_cmd(
     out: Path = typer.Option(..., "--out", help="run folder"),
     config: Path | None = typer.Option(None, "--config", help="training YAML (TrainConfig)"),
     iters: int | None = typer.Option(None, "--iters", help="optimisation steps"),
-    minutes: float | None = typer.Option(None, "--minutes", help="wall-time budget"),
+    minutes: float | None = typer.Option(
+        None, "--minutes", help="wall-time budget; the lr decays over it too (TrainConfig.minutes)"
+    ),
     field: str | None = typer.Option(None, "--field", help="tensorf (default) or mlp"),
     resume: bool = typer.Option(False, "--resume", help="continue the run in --out"),
     quiet: bool = typer.Option(False, "--quiet", help="no progress bar"),

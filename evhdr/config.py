@@ -137,6 +137,17 @@ class TrainConfig(BaseModel):
         "thresholds are 1.5x its ON ones: 25.32 -> 31.19 dB, CRF RMS 0.046 -> 0.021 (r learned "
         "1.62); equal thresholds, seeds 0 and 1: 31.63 -> 31.61, 31.80 -> 31.97 (docs/settings.md)",
     )
+    event_threshold_learned: bool = Field(
+        False,
+        description="learn the sensor's mean contrast threshold as a multiple of theta "
+        "(losses.ThresholdScale, within [1/3, 3]; train_summary.json's threshold). Needs "
+        "training frames at two exposures (capture or simulator alternate_exposure): with one, "
+        "the threshold's scale is not observable and theta sets the field's log contrast. "
+        "Exposures 4x apart, the default recording: a 0.45 sensor sliced at 0.3 gave 31.75 dB "
+        "(threshold read 0.416) against 25.91 fixed; at the right threshold it cost 0.83 dB "
+        "(31.88 against 32.71), at exposures 2x apart 3.16 (docs/benchmarks.md, 'A learned "
+        "threshold'). Off: it costs where the given threshold is right",
+    )
     event_anchor: bool = Field(
         False,
         description="render L_e's two rays not at the pair's exposure starts but at each pixel's "

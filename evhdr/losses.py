@@ -22,6 +22,7 @@ def event_loss(
     expected_count: bool = False,
     weight: torch.Tensor | None = None,
     reading: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    scale: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_e: (ln R_j - ln R_i - theta * count)^2 on each pixel's own Bayer channel, in
     log-radiance units, as the brief states it ("accumulated events supervise the
@@ -35,7 +36,11 @@ def event_loss(
     code, which masks them out): no event says the log radiance moved by less than theta.
     With ``expected_count``, theta x count is compared with ``expected_event_change(d)``
     instead of the rendered change d itself, and with ``reading`` (an ``EventReading``) with
-    ``reading(d)``; ``weight`` [B] weighs each sample (see ``train.draw_weights``)."""
+    ``reading(d)``; ``weight`` [B] weighs each sample (see ``train.draw_weights``). With
+    ``scale`` (a 0-d tensor, ``ThresholdScale.factor()``) a count reads scale x theta and the
+    loss is divided by scale^2, so that it is measured in the learned threshold's units: in
+    theta's, shrinking every change and the threshold together would shrink the residuals of
+    the counts' rounding with them, a gain the frames can hardly refuse."""
     if channel is None:  # a mono sensor: each pixel's events saw the grey radiance, all three
         d = log_r_j - log_r_i  # [B, 3]
         counts = counts[:, None]
@@ -43,15 +48,18 @@ def event_loss(
     else:
         rows = torch.arange(log_r_i.shape[0], device=log_r_i.device)
         d = log_r_j[rows, channel] - log_r_i[rows, channel]
+    if scale is not None:
+        theta = theta * scale
     if reading is not None:
         d = reading(d)
     elif expected_count:
         d = expected_event_change(d, theta)
     r2 = (d - theta * counts).pow(2)
-    return (r2 if weight is None else weight * r2).mean()
+    loss = (r2 if weight is None else weight * r2).mean()
+    return loss if scale is None else loss / scale.pow(2)
 
 
-def expected_event_change(d: torch.Tensor, theta: float) -> torch.Tensor:
+def expected_event_change(d: torch.Tensor, theta: float | torch.Tensor) -> torch.Tensor:
     """theta x the mean signed event count of a pixel whose log radiance moves by d (log
     units) over a window, when its reference level sits at an offset uniform within
     +-theta at the window's start: d / 2 for |d| < theta, d -+ theta / 2 beyond. A change
@@ -94,6 +102,31 @@ class EventReading(nn.Module):
         """The learned reading in thresholds: "large_loss" a / theta, "small_slope" 1 - a / b."""
         a, b = (float(x.detach()) for x in self.constants())
         return {"large_loss": a / self.theta, "small_slope": 1.0 - a / b}
+
+
+class ThresholdScale(nn.Module):
+    """The sensor's mean contrast threshold as a learned multiple s of the theta it was sliced
+    with: L_e reads a count as s theta, in units of s (``event_loss``'s scale). With frames
+    of one exposure the threshold's scale is not observable (a field whose log radiance is
+    the truth's times k, seen through a CRF stretched by 1 / k, fits the frames as well, so
+    the events' theta sets the field's log contrast); frames at exposures that differ tell
+    it, because an exposure step of ln 2 moves the CRF's input by ln 2 whatever the field's
+    scale. s starts at 1 and stays within [1 / MAX_FACTOR, MAX_FACTOR]."""
+
+    MAX_FACTOR = 3.0
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.raw = nn.Parameter(torch.zeros(()))  # ln s / ln MAX_FACTOR = tanh(raw)
+
+    def factor(self) -> torch.Tensor:
+        """s, the threshold over the theta given."""
+        return torch.exp(math.log(self.MAX_FACTOR) * torch.tanh(self.raw))
+
+    def summary(self, theta: float) -> dict[str, float]:
+        """ "theta": the learned threshold s theta (log units), "factor": s."""
+        s = float(self.factor().detach())
+        return {"theta": s * theta, "factor": s}
 
 
 class PolarityBalance(nn.Module):

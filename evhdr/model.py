@@ -48,6 +48,7 @@ class EvHDRModel(nn.Module):
         reading: nn.Module | None = None,
         balance: nn.Module | None = None,
         log_radiance_centre: float = 0.0,
+        threshold: nn.Module | None = None,
     ) -> None:
         super().__init__()
         # ln R is rendered within log_radiance_centre +- LOG_RADIANCE_SPAN (not in the state
@@ -57,6 +58,7 @@ class EvHDRModel(nn.Module):
         self.crf = crf or CRF()
         self.reading = reading  # TrainConfig.event_reading_learned's losses.EventReading
         self.balance = balance  # TrainConfig.event_polarity_balance's losses.PolarityBalance
+        self.threshold = threshold  # TrainConfig.event_threshold_learned's ThresholdScale
         self.register_buffer("aabb", aabb.float())  # [2, 3] world
         self.near, self.far, self.n_samples = near, far, n_samples
         self.unit = far / REFERENCE_FAR  # world units per scene unit (densities are per scene unit)

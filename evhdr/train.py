@@ -21,12 +21,26 @@ from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
 from evhdr.crf import CRF, crf_log_convexity
 from evhdr.data import TrainData, frustum_aabb, load_dataset
-from evhdr.losses import EventReading, PolarityBalance, event_loss, frame_loss, unit_exposure_loss
+from evhdr.losses import (
+    EventReading,
+    PolarityBalance,
+    ThresholdScale,
+    event_loss,
+    frame_loss,
+    unit_exposure_loss,
+)
 from evhdr.model import MODEL_FORMAT, EvHDRModel, build_field
 from evhdr.rays import pixel_rays
 from evhdr.render import distortion_loss
 
 CHECKPOINT = "checkpoint.pt"
+
+
+def exposures_differ(data: TrainData, frames) -> bool:
+    """Whether the exposures of ``frames`` (ids) span more than 10%: enough for the frames to
+    tell a contrast threshold's scale (TrainConfig.event_threshold_learned)."""
+    e = data.exposure_s[sorted(frames)]
+    return bool(e.max() > 1.1 * e.min())
 
 
 def pick_device(name: str) -> torch.device:
@@ -48,8 +62,12 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
     if cfg.event_reading_learned:
         reading = EventReading(cfg.theta or data.theta, cfg.event_reading_start_slope)
     balance = PolarityBalance() if cfg.event_polarity_balance and cfg.w_event > 0 else None
+    learned = cfg.event_threshold_learned and cfg.w_event > 0 and cfg.w_frame > 0
+    threshold = ThresholdScale() if learned else None
     occ = max(cfg.occupancy_res, 8)
-    return EvHDRModel(field, aabb, near, far, cfg.n_samples, crf, occ, reading, balance, bias)
+    return EvHDRModel(
+        field, aabb, near, far, cfg.n_samples, crf, occ, reading, balance, bias, threshold
+    )
 
 
 def make_optimizer(cfg: TrainConfig, model: EvHDRModel) -> torch.optim.Optimizer:
@@ -334,6 +352,13 @@ class Trainer:
                     f"{dataset}: has no inter/{field} (sliced by an older evhdr); slice it "
                     f"again with `evhdr slice`, or train {without}."
                 )
+        if self.model.threshold is not None and not exposures_differ(self.data, train):
+            raise EvhdrError(
+                f"{dataset}: every training frame has the same exposure, so the frames cannot "
+                "tell the contrast threshold; train without event_threshold_learned (and slice "
+                "with the sensor's threshold: `evhdr slice --theta`, a pipeline's slice.theta), "
+                "or record at alternating exposures."
+            )
         self.anchors = None  # TrainConfig.event_anchor: the training frames' poses
         if cfg.event_anchor:
             ids = sorted(train, key=lambda i: int(self.data.timestamps_us[i]))
@@ -430,6 +455,7 @@ class Trainer:
             cfg.event_expected,
             self._event_sample_weights(b),
             m.reading,
+            None if m.threshold is None else m.threshold.factor(),  # event_threshold_learned
         )
         x = m.log_exposure(lr, b.exposure_s.to(dev), b.eexp.to(dev))
         l_c = frame_loss(m.crf.observed(x), b.target.to(dev), cfg.frame_clip_level)
@@ -568,6 +594,8 @@ class Trainer:
             summary["event_reading"] = self.model.reading.summary()
         if self.model.balance is not None:  # TrainConfig.event_polarity_balance
             summary["polarity_balance"] = self.model.balance.summary()
+        if self.model.threshold is not None:  # TrainConfig.event_threshold_learned
+            summary["threshold"] = self.model.threshold.summary(self.theta)
         (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
         return summary
 

@@ -14,6 +14,7 @@ from evhdr.crf import CRF, crf_log_convexity, log_convexity, monotonicity
 from evhdr.losses import (
     EventReading,
     PolarityBalance,
+    ThresholdScale,
     event_loss,
     expected_event_change,
     frame_loss,
@@ -330,6 +331,34 @@ def test_the_polarity_balance_learns_the_sensors_threshold_ratio():
         event_loss(li, lj, ch, fit(counts, total), theta).backward()
         opt.step()
     assert fit.summary()["off_over_on"] == pytest.approx(1.5, rel=0.01)
+
+
+def test_the_threshold_scale_learns_the_sensors_threshold_from_two_exposures():
+    """A sensor of threshold 0.45 read as 0.3: 400 pixels seen in two frames, the second at
+    twice the first's exposure, through a smooth response; each pixel's log radiance, the CRF
+    and the threshold's scale fitted to the frames (L_c) and the counts (L_e). The exposure step
+    is ln 2 whatever the field's scale, so the scale that fits both is the sensor's: the
+    threshold moves from 0.3 to near 0.45 (0.434 when written; counts rounded, the CRF an MLP)."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+    n, theta_true, theta_given = 400, 0.45, 0.3
+    ln_r = torch.randn(2, n, generator=g) - 0.5  # [2 frames, n pixels], one channel
+    counts = torch.round((ln_r[1] - ln_r[0]) / theta_true)
+    ln_dt = torch.log(torch.tensor([1.0, 2.0]))[:, None]
+    ldr = torch.sigmoid(1.3 * (ln_r + ln_dt)).reshape(-1, 1).expand(-1, 3)
+    field = torch.nn.Parameter(torch.zeros(2, n))
+    crf, scale = CRF(), ThresholdScale()
+    assert scale.summary(theta_given) == {"theta": pytest.approx(0.3), "factor": 1.0}
+    opt = torch.optim.Adam([field, *crf.parameters(), *scale.parameters()], lr=0.05)
+    ch = torch.zeros(n, dtype=torch.long)
+    for _ in range(3000):
+        opt.zero_grad()
+        li, lj = (field[k][:, None].expand(n, 3) for k in (0, 1))
+        l_e = event_loss(li, lj, ch, counts, theta_given, scale=scale.factor())
+        l_c = frame_loss(crf((field + ln_dt).reshape(-1, 1).expand(-1, 3)), ldr)
+        (l_e + l_c + 0.5 * unit_exposure_loss(crf)).backward()
+        opt.step()
+    assert scale.summary(theta_given)["theta"] == pytest.approx(theta_true, abs=0.03)
 
 
 def test_hdr_metrics_scale_fit_and_identity():

@@ -8,11 +8,14 @@ import torch
 
 from capture.errors import EvhdrError
 from capture.exr import read_exr
+from capture.sim.config import SimConfig
+from capture.sim.record import record_simulation
 from evhdr.crf import monotonicity
 from evhdr.export import load_run, render_image, render_views
 from evhdr.losses import EventReading
 from evhdr.metrics import fit_scale, hdr_metrics
 from evhdr.train import train
+from reconstruct.dataset import build_dataset
 from tests.evhdr.conftest import tiny_config
 
 VIEWS = (3, 12, 20)
@@ -599,6 +602,42 @@ def test_the_polarity_balance_trains_and_comes_back_with_the_run(tiny_dataset, t
         progress=False,
     )
     assert off.model.balance is None and "polarity_balance" not in json.loads(
+        (tmp_path / "off" / "train_summary.json").read_text()
+    )
+
+
+def test_a_learned_threshold_needs_training_frames_of_two_exposures(tiny_dataset, tmp_path):
+    cfg = tiny_config(iters=5, event_threshold_learned=True)
+    with pytest.raises(EvhdrError, match="every training frame has the same exposure"):
+        train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
+    assert not (tmp_path / "r" / "checkpoint.pt").exists()
+
+
+def test_the_learned_threshold_trains_and_comes_back_with_the_run(tmp_path):
+    sim = SimConfig(width=48, height=36, duration_s=0.6, seed=2, alternate_exposure=2.0)
+    _, gt = record_simulation(sim, tmp_path / "rec.aedat4")
+    build_dataset(tmp_path / "rec.aedat4", gt / "transforms.json", tmp_path / "ds.h5")
+    cfg = tiny_config(
+        iters=30,
+        batch_pixels=64,
+        n_samples=16,
+        event_warmup=(0, 1),
+        holdout_every=0,
+        event_threshold_learned=True,
+    )
+    t = train(tmp_path / "ds.h5", tmp_path / "r", cfg, progress=False)
+    raw = t.model.threshold.raw.detach().cpu()
+    assert float(raw) != 0.0  # it moved from the theta given
+    summary = json.loads((tmp_path / "r" / "train_summary.json").read_text())
+    assert summary["threshold"] == pytest.approx(t.model.threshold.summary(0.3))
+    assert torch.equal(load_run(tmp_path / "r").model.threshold.raw.detach().cpu(), raw)
+    off = train(
+        tmp_path / "ds.h5",
+        tmp_path / "off",
+        cfg.model_copy(update={"event_threshold_learned": False}),
+        progress=False,
+    )
+    assert off.model.threshold is None and "threshold" not in json.loads(
         (tmp_path / "off" / "train_summary.json").read_text()
     )
 
