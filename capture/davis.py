@@ -38,8 +38,9 @@ class CaptureSettings(BaseModel):
         gt=0,
         description="exposure multiplier of every other block of alternate_period frames, set "
         "on the camera after each block (1 = one exposure): frames at two exposures, as the "
-        "HDR-NeRF-style baseline needs; each frame's exposure is recorded as the camera reports "
-        "it, so a setting that lands a frame late changes no label",
+        "HDR-NeRF-style baseline and a learned threshold (TrainConfig.event_threshold_learned) "
+        "need; each frame's exposure is recorded as the camera reports it, so a setting that "
+        "lands a frame late changes no label",
     )
     alternate_period: int = Field(
         1, ge=1, description="frames per exposure block (2: every other frame alternates too)"

@@ -59,8 +59,8 @@ def block_exposure_us(k: int, exposure_us: int, multiplier: float, period: int) 
     """Exposure of frame ``k`` (from 0) when every other block of ``period`` frames is taken
     at ``multiplier`` times ``exposure_us`` (the first block at ``exposure_us``): the
     simulator's and the camera's alternating exposures."""
-    longer = (k // period) % 2 == 1
-    return int(round(exposure_us * (multiplier if longer else 1.0)))
+    other_block = (k // period) % 2 == 1
+    return int(round(exposure_us * (multiplier if other_block else 1.0)))
 
 
 def channel_map(width: int, height: int, arrangement: str = "RGGB") -> np.ndarray:
