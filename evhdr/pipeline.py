@@ -240,7 +240,7 @@ class Pipeline:
             slice_dir / "dataset.h5", tmp, self.cfg.train, resume=resume, progress=self.progress
         )
         used = {"w_dist": t.w_dist, "w_event": t.w_event, "skipped_steps": t.skipped}
-        return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), **used, **t.last}
+        return {"steps": t.step, "elapsed_s": round(t.elapsed, 1), **used, **t.last, **t.learned()}
 
     def export(self, tmp: Path, slice_dir: Path, train_dir: Path) -> dict:
         from evhdr.export import load_run, render_views

@@ -117,7 +117,32 @@ def _training_html(tr: dict) -> list[str]:
     if "w_event" in tr:
         rows.append(("event weight used", f"{tr['w_event']:.3g}"))
     rows += [(f"final {k}", f"{tr[k]:.3g}") for k in ("loss", "L_e", "L_c", "L_u") if k in tr]
+    if tr.get("skipped_steps"):  # TrainConfig.nonfinite_skip
+        rows.append(("steps skipped (loss or gradient not finite)", tr["skipped_steps"]))
+    rows += _learned_rows(tr)
     return ["<h2>Training</h2>" + _table(rows)]
+
+
+def _learned_rows(tr: dict) -> list[tuple[str, str]]:
+    """What the run learned of the sensor (``Trainer.learned``), where a setting learned it."""
+    rows = []
+    if r := tr.get("event_reading"):
+        rows.append(
+            (
+                "event reading learned (a large change's loss in thresholds; small-change slope)",
+                f"{r['large_loss']:.3g}; {r['small_slope']:.3g}",
+            )
+        )
+    if b := tr.get("polarity_balance"):
+        rows.append(("OFF / ON threshold ratio learned", f"{b['off_over_on']:.3g}"))
+    if t := tr.get("threshold"):
+        rows.append(
+            (
+                "contrast threshold learned (log units)",
+                f"{t['theta']:.3g} ({t['factor']:.3g} x the theta sliced with)",
+            )
+        )
+    return rows
 
 
 def _events_html(ds: Path) -> list[str]:

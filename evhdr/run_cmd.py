@@ -41,4 +41,7 @@ def run_cmd(
             f"global scale, {m['hdr_psnr_raw']:.2f} dB raw; SSIM {m['hdr_ssim']:.3f}; "
             f"LPIPS {f'{lp:.3f}' if isinstance(lp, float) else lp}"
         )
+    tr = res.get("train")
+    if tr and "threshold" in tr.info:  # TrainConfig.event_threshold_learned
+        typer.echo(f"  contrast threshold learned: {tr.info['threshold']['theta']:.3g}")
     typer.echo(f"  EXRs: {p.dir / 'export'}   report: {p.dir / 'report.html'}")

@@ -590,14 +590,22 @@ class Trainer:
         summary = {"step": self.step, "elapsed_s": round(self.elapsed, 2)}
         summary.update(w_dist=self.w_dist, w_event=self.w_event)
         summary.update(self.last, skipped_steps=self.skipped)  # TrainConfig.nonfinite_skip
-        if self.model.reading is not None:  # TrainConfig.event_reading_learned
-            summary["event_reading"] = self.model.reading.summary()
-        if self.model.balance is not None:  # TrainConfig.event_polarity_balance
-            summary["polarity_balance"] = self.model.balance.summary()
-        if self.model.threshold is not None:  # TrainConfig.event_threshold_learned
-            summary["threshold"] = self.model.threshold.summary(self.theta)
+        summary.update(self.learned())
         (self.out / "train_summary.json").write_text(json.dumps(summary, indent=1))
         return summary
+
+    def learned(self) -> dict[str, dict[str, float]]:
+        """What the run learned of the sensor, by the setting that learns it (absent when off):
+        "event_reading" (event_reading_learned), "polarity_balance" (event_polarity_balance),
+        "threshold" (event_threshold_learned)."""
+        m, out = self.model, {}
+        if m.reading is not None:
+            out["event_reading"] = m.reading.summary()
+        if m.balance is not None:
+            out["polarity_balance"] = m.balance.summary()
+        if m.threshold is not None:
+            out["threshold"] = m.threshold.summary(self.theta)
+        return out
 
 
 class _Progress:

@@ -85,6 +85,10 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     assert summary["w_dist"] == info["w_dist"] > 0
     assert summary["skipped_steps"] == info["skipped_steps"] == 0  # non-finite steps passed over
     assert f"<th>distortion weight used</th><td>{info['w_dist']:.3g}</td>" in html
+    # what the run learned of the sensor (the default learns the OFF / ON ratio) is on record
+    ratio = summary["polarity_balance"]["off_over_on"]
+    assert info["polarity_balance"]["off_over_on"] == ratio != 1.0
+    assert f"<th>OFF / ON threshold ratio learned</th><td>{ratio:.3g}</td>" in html
     # the share of pixels whose HDR is only a lower bound (clipped throughout, silent)
     with h5py.File(run / "slice" / "dataset.h5") as f:
         silent = float(f.attrs["clipped_silent_share"])
@@ -190,6 +194,59 @@ def test_wrong_key_names_the_field(tmp_path):
     assert res.exit_code == 1 and "source.sim.width" in res.output
     res = CliRunner().invoke(app, ["run", str(bad), "--profile", "nope"])
     assert res.exit_code == 1 and "Traceback" not in res.output
+
+
+def test_a_pipeline_that_asks_auto_exposure_and_alternating_exposures_is_refused(tmp_path):
+    bad = tmp_path / "p.yaml"
+    capture = {"auto_exposure": True, "alternate_exposure": 2.0}
+    bad.write_text(yaml.safe_dump({"source": {"kind": "davis", "capture": capture}}))
+    res = CliRunner().invoke(app, ["run", str(bad)])
+    assert res.exit_code == 1 and "Traceback" not in res.output
+    assert "auto_exposure and alternate_exposure exclude each other" in res.output
+    assert not (tmp_path / "runs").exists()  # refused on load, before any stage
+
+
+def test_a_learned_threshold_is_printed_and_reported(tmp_path):
+    """A pipeline that learns the contrast threshold (frames at two exposures) prints it in
+    its summary and shows it in its report."""
+    sim = {**TINY["source"]["sim"], "alternate_exposure": 2.0, "alternate_period": 2}
+    # poses.frames picks 13 frames that alternate one by one: hold out every third, so that
+    # the training frames keep both exposures
+    train = {**TINY["train"], "iters": 20, "holdout_every": 3, "event_threshold_learned": True}
+    cfg = {**TINY, "source": {"kind": "sim", "sim": sim}, "train": train}
+    cfg["export"] = {"views": ["test"], "exposures": ["10ms"]}
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    res = CliRunner().invoke(app, ["run", str(path), "--quiet"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "runs" / "tiny" / "train" / "train_summary.json").read_text())
+    theta = summary["threshold"]["theta"]
+    assert theta != 0.3 and f"contrast threshold learned: {theta:.3g}" in res.output
+    html = (tmp_path / "runs" / "tiny" / "report.html").read_text()
+    assert f"<td>{theta:.3g} ({summary['threshold']['factor']:.3g} x the theta" in html
+
+
+def test_the_report_shows_what_the_run_learned_of_the_sensor(tmp_path):
+    """Each learned sensor quantity in the train stage's info gets its row; none without."""
+    from evhdr.report import write_report
+
+    learned = {
+        "event_reading": {"large_loss": 0.41, "small_slope": 0.62},
+        "polarity_balance": {"off_over_on": 1.23},
+        "threshold": {"theta": 0.4161, "factor": 1.387},
+    }
+    (tmp_path / "train").mkdir()
+    (tmp_path / "report").mkdir()
+    manifest = tmp_path / "train" / "manifest.json"
+    manifest.write_text(json.dumps({"info": {"steps": 5, "skipped_steps": 2, **learned}}))
+    html = write_report(tmp_path, tmp_path / "report").read_text()
+    assert "<td>0.41; 0.62</td>" in html
+    assert "<th>OFF / ON threshold ratio learned</th><td>1.23</td>" in html
+    assert "<td>0.416 (1.39 x the theta sliced with)</td>" in html
+    assert "<th>steps skipped (loss or gradient not finite)</th><td>2</td>" in html
+    manifest.write_text(json.dumps({"info": {"steps": 5, "skipped_steps": 0}}))
+    html = write_report(tmp_path, tmp_path / "report").read_text()
+    assert "learned" not in html and "skipped (loss" not in html
 
 
 def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
