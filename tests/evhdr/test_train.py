@@ -625,6 +625,12 @@ def test_the_learned_threshold_trains_and_comes_back_with_the_run(tmp_path):
         holdout_every=0,
         event_threshold_learned=True,
     )
+    # frames alternating one by one: holding out every other one leaves the training frames
+    # one exposure, and the refusal says so rather than asking for alternating exposures
+    every_other = cfg.model_copy(update={"holdout_every": 2})
+    with pytest.raises(EvhdrError, match="alternate exposures, but the training frames"):
+        train(tmp_path / "ds.h5", tmp_path / "held", every_other, progress=False)
+    assert not (tmp_path / "held" / "checkpoint.pt").exists()
     t = train(tmp_path / "ds.h5", tmp_path / "r", cfg, progress=False)
     raw = t.model.threshold.raw.detach().cpu()
     assert float(raw) != 0.0  # it moved from the theta given
