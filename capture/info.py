@@ -46,6 +46,9 @@ def summarize(rec: Recording) -> dict:
         out["frame_dtype"] = str(rec.frames.dtype)
     if rec.has_events and duration > 0:
         out["event_rate_per_s"] = round(len(rec.events) / duration, 1)
+        # of a still scene: the background-activity rate (TrainConfig.event_noise_rate_hz)
+        per_pixel = len(rec.events) / duration / (rec.width * rec.height)
+        out["event_rate_per_pixel_hz"] = round(per_pixel, 4)
         out["positive_fraction"] = round(float(np.mean(rec.events["p"] > 0)), 4)
     return out
 
@@ -82,6 +85,7 @@ def format_summary(s: dict) -> str:
         f"events          {s['events']}"
         + (
             f" ({s['event_rate_per_s'] / 1e6:.3f} Mev/s, "
+            f"{s['event_rate_per_pixel_hz']:.3g} per pixel per second, "
             f"{100 * s['positive_fraction']:.1f}% positive)"
             if "event_rate_per_s" in s
             else ""

@@ -184,6 +184,19 @@ class TrainConfig(BaseModel):
         "recordings (docs/settings.md). Set it to a sensor's own spread where that is known; 0 "
         "weighs every sample alike",
     )
+    event_noise_rate_hz: float = Field(
+        0.0,
+        ge=0,
+        description="the sensor's background-activity rate per pixel (Hz, events of both "
+        "polarities; `evhdr info` on a recording of a still scene prints it as events per "
+        "pixel per second): L_e weighs a (pair, pixel) sample by 1 / (1 + 6 rate dt), dt its "
+        "pair's frame interval, normalised to a mean of 1 over the batch (train.noise_weights): "
+        "each noise event adds a random +-1 to a pair's net count, so a long window's count is "
+        "the less certain. 0 weighs every window alike. The default recording with 5 Hz of "
+        "noise: 28.41 -> 29.63 dB, 2.5 Hz: 30.27 -> 30.83, 1 Hz: 31.51 -> 31.40 (0.1 Hz: 31.59): "
+        "worth it on a sensor of 2 Hz or more (docs/benchmarks.md, 'A sensor with background "
+        "activity or hot pixels')",
+    )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
         description="L_e's weight ramps from 0 at the first step to w_event at the second: the "

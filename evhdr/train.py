@@ -147,6 +147,7 @@ class Batch:
     # ON + OFF events of each sample's pair at its pixel [B] (TrainConfig.event_threshold_sigma);
     # None where the dataset lacks inter/event_total
     event_total: torch.Tensor | None = None
+    window_s: torch.Tensor | None = None  # [B] each sample's pair's frame interval, seconds
     # event_anchor: the M rays L_e needs beyond the frames' [M, 3], and for each of its 2B
     # ends the index of its ray in (the frames' 2B rays, then these M) [2B]
     o_e: torch.Tensor | None = None
@@ -204,6 +205,8 @@ def sample_batch(
         b.polarity_step = (lp[fj, v, u] - lp[fi, v, u]).float()
     if data.event_total is not None:
         b.event_total = data.event_total[k, v, u].float()
+    ts = torch.from_numpy(data.timestamps_us.astype("int64"))
+    b.window_s = (ts[fj] - ts[fi]).double().mul(1e-6).float()
     if anchors is not None:
         t = anchor_times(data, f, vv, uu, int(anchors.timestamps_us[0]))
         moved = t != torch.from_numpy(data.timestamps_us)[f]
@@ -256,6 +259,17 @@ def swing_weights(
     1 (so L_e keeps its weight beside L_c). counts [B] signed, total [B] ON + OFF."""
     on_off = (total.pow(2) - counts.pow(2)).clamp(min=0) / 4  # n_on x n_off
     w = 1.0 / (1.0 + 2.0 * sigma**2 * on_off / theta**2)
+    return w / w.mean()
+
+
+def noise_weights(window_s: torch.Tensor, rate_hz: float) -> torch.Tensor:
+    """[B] L_e's inverse-variance weights under background activity
+    (TrainConfig.event_noise_rate_hz): a pair's net count gains a random +-1 for each noise
+    event, Poisson at ``rate_hz`` over its window, so its variance grows by rate x window
+    (counts^2) beside the count's own reading error, taken as 1/6 count^2 (a uniform share of
+    a threshold short at each of the window's two ends, 1/12 each): 1 / (1 + 6 rate window),
+    normalised to a mean of 1 (so L_e keeps its weight beside L_c). window_s [B] seconds."""
+    w = 1.0 / (1.0 + rate_hz * window_s / (1.0 / 6.0))
     return w / w.mean()
 
 
@@ -522,14 +536,17 @@ class Trainer:
 
     def _event_sample_weights(self, b: Batch) -> torch.Tensor | None:
         """L_e's per-sample weights, (n,) on the device, the product of those that are on (None:
-        all 1): the unbiased draw's, the swing weight, and the whole weight where a frame is
-        clipped when event_follows_level lowered it elsewhere."""
+        all 1): the unbiased draw's, the swing weight, the noise weight, and the whole weight
+        where a frame is clipped when event_follows_level lowered it elsewhere."""
         cfg, dev, w_e = self.cfg, self.device, None
         if cfg.event_share_unbiased:
             w_e = draw_weights(b.counts, cfg.event_share, self.event_fraction).to(dev)
         if cfg.event_threshold_sigma > 0:
             w_s = swing_weights(b.counts, b.event_total, cfg.event_threshold_sigma, self.theta)
             w_e = w_s.to(dev) if w_e is None else w_e * w_s.to(dev)
+        if cfg.event_noise_rate_hz > 0:
+            w_n = noise_weights(b.window_s, cfg.event_noise_rate_hz).to(dev)
+            w_e = w_n if w_e is None else w_e * w_n
         if self.w_event < cfg.w_event:
             whole = clipped_whole(b.target, b.channel, self.w_event / cfg.w_event).to(dev)
             w_e = whole if w_e is None else w_e * whole

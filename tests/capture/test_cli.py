@@ -34,8 +34,12 @@ def test_capture_sim_then_info(tmp_path):
     assert info["streams"][:2] == ["events", "frames"] and info["frames"] == 8
     assert info["exposure_us"] == [10_000, 10_000] and abs(info["frame_rate_hz"] - 25) < 0.01
     assert info["triggers"] == 16 and "triggers" in info["streams"]  # exposure start, end
+    # events per pixel per second: of a still scene, the rate TrainConfig.event_noise_rate_hz asks
+    per_pixel = info["events"] / info["duration_s"] / (40 * 30)
+    assert info["event_rate_per_pixel_hz"] == round(per_pixel, 4) > 0
     text = runner.invoke(app, ["info", str(out)]).output
     assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text and "triggers        16" in text
+    assert f"{info['event_rate_per_pixel_hz']:.3g} per pixel per second" in text
 
 
 def test_capture_sim_alternates_exposures_when_asked(tmp_path):

@@ -814,3 +814,39 @@ def test_a_mono_sensors_events_lift_every_channel_of_its_clipped_region(tmp_path
         f"scaled level {lift:.3f} against the truth's {gt_sat.mean():.3f}"
     )
     assert np.abs(ratio - 1).max() < 0.05
+
+
+def test_noise_weights_discount_long_windows_by_the_noise_they_gather():
+    """1 / (1 + 6 rate window), mean 1: at 5 Hz a 640 ms window's count carries 3.2 noise
+    events' variance beside the count's own 1/6, a 40 ms one 0.2."""
+    from evhdr.train import noise_weights
+
+    w = noise_weights(torch.tensor([0.04, 0.04, 0.64]), rate_hz=5.0)
+    assert w.mean().item() == pytest.approx(1.0)
+    assert w[0] == w[1] and w[2] / w[0] == pytest.approx((1 + 6 * 0.2) / (1 + 6 * 3.2))
+
+
+def test_the_noise_rate_weighs_each_sample_by_its_pairs_window(tiny_dataset, tmp_path):
+    """The batch carries each sample's pair's frame interval, and L_e's weights follow it only
+    when event_noise_rate_hz is set."""
+    from evhdr.train import Trainer, noise_weights, sample_batch
+
+    plain = {"event_threshold_sigma": 0.0, "event_share_unbiased": False}
+    t = Trainer(tiny_dataset["path"], tmp_path / "n", tiny_config(**plain, event_noise_rate_hz=5))
+    data, n_pairs = t.data, len(t.data.pairs)
+    data.counts[:, 5, 7] = torch.arange(n_pairs, dtype=data.counts.dtype)  # the pair, read back
+    pixels = torch.tensor([5 * data.width + 7])
+    g = torch.Generator().manual_seed(0)
+    b = sample_batch(data, torch.arange(n_pairs), pixels, pixels[:0], 300, 0.0, g, False)
+    ts = torch.from_numpy(data.timestamps_us.astype("int64"))
+    k = b.counts.long()
+    assert torch.allclose(b.window_s, (ts[data.pairs[k, 1]] - ts[data.pairs[k, 0]]) * 1e-6)
+    assert len(torch.unique(b.window_s)) > 1  # the dataset's pairs span several steps
+    off = Trainer(tiny_dataset["path"], tmp_path / "o", tiny_config(**plain))
+    w_off = off._event_sample_weights(b)  # the other weights that are on (None: none)
+    base = torch.ones(len(b.counts)) if w_off is None else w_off
+    assert torch.equal(base, torch.ones(len(b.counts)))  # nothing else weighs this batch
+    w = t._event_sample_weights(b)
+    assert torch.allclose(w, noise_weights(b.window_s, 5.0))
+    longest = b.window_s == b.window_s.max()
+    assert float(w[longest].max()) < float(w[~longest].min())
