@@ -193,9 +193,9 @@ class TrainConfig(BaseModel):
         "pair's frame interval, normalised to a mean of 1 over the batch (train.noise_weights): "
         "each noise event adds a random +-1 to a pair's net count, so a long window's count is "
         "the less certain. 0 weighs every window alike. The default recording with 5 Hz of "
-        "noise: 28.41 -> 29.63 dB, 2.5 Hz: 30.27 -> 30.83, 1 Hz: 31.51 -> 31.40 (0.1 Hz: 31.59): "
-        "worth it on a sensor of 2 Hz or more (docs/benchmarks.md, 'A sensor with background "
-        "activity or hot pixels')",
+        "noise: 28.41 -> 29.63 dB, 2.5 Hz: 30.27 -> 30.83, 1 Hz: 31.51 -> 31.40 (0.1 Hz: 31.59); "
+        "studio at 5 Hz 26.21 -> 25.69 (SSIM and LPIPS better), so off: compare both on a noisy "
+        "sensor (docs/benchmarks.md, 'A sensor with background activity or hot pixels')",
     )
     event_warmup: tuple[int, int] = Field(
         (300, 600),
