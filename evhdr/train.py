@@ -370,10 +370,10 @@ class Trainer:
             all_frames = range(len(self.data.exposure_s))
             if exposures_differ(self.data, all_frames):  # the held-out frames took the others
                 raise EvhdrError(
-                    f"{dataset}: its frames alternate exposures, but the training frames "
-                    f"(holdout_every {cfg.holdout_every} holds out every "
-                    f"{cfg.holdout_every}th) all have one, so they cannot tell the contrast "
-                    "threshold; train with another holdout_every (3, or 0 to hold out none)."
+                    f"{dataset}: its frames alternate exposures, but with holdout_every "
+                    f"{cfg.holdout_every} the training frames all have one, so they cannot tell "
+                    "the contrast threshold; train with another holdout_every (3, or 0 to hold "
+                    "out none)."
                 )
             raise EvhdrError(
                 f"{dataset}: every training frame has the same exposure, so the frames cannot "

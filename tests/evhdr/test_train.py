@@ -628,7 +628,8 @@ def test_the_learned_threshold_trains_and_comes_back_with_the_run(tmp_path):
     # frames alternating one by one: holding out every other one leaves the training frames
     # one exposure, and the refusal says so rather than asking for alternating exposures
     every_other = cfg.model_copy(update={"holdout_every": 2})
-    with pytest.raises(EvhdrError, match="alternate exposures, but the training frames"):
+    refusal = "alternate exposures, but with holdout_every 2 the training frames all have one"
+    with pytest.raises(EvhdrError, match=refusal):
         train(tmp_path / "ds.h5", tmp_path / "held", every_other, progress=False)
     assert not (tmp_path / "held" / "checkpoint.pt").exists()
     t = train(tmp_path / "ds.h5", tmp_path / "r", cfg, progress=False)
