@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from capture.noise import MAX_NEIGHBOUR_CORRELATION, background_rate, hot_pixel_mask
 from capture.recording import Recording
 
 
@@ -46,11 +47,26 @@ def summarize(rec: Recording) -> dict:
         out["frame_dtype"] = str(rec.frames.dtype)
     if rec.has_events and duration > 0:
         out["event_rate_per_s"] = round(len(rec.events) / duration, 1)
-        # of a still scene: the background-activity rate (TrainConfig.event_noise_rate_hz)
         per_pixel = len(rec.events) / duration / (rec.width * rec.height)
         out["event_rate_per_pixel_hz"] = round(per_pixel, 4)
         out["positive_fraction"] = round(float(np.mean(rec.events["p"] > 0)), 4)
+    if rec.has_events and rec.n_frames > 1:
+        out.update(_sensor_noise(rec))
     return out
+
+
+def _sensor_noise(rec: Recording) -> dict:
+    """Hot pixels, and the background-activity rate where the frames show the scene still
+    (capture.noise; the rate TrainConfig.event_noise_rate_hz asks for)."""
+    w, h = rec.width, rec.height
+    valid = ~hot_pixel_mask(rec.events, w, h)
+    bg = background_rate(rec.frames_rgb(), rec.frame_t_us, rec.events, w, h, valid)
+    return {
+        "hot_pixels": int((~valid).sum()),
+        "background_rate_hz": None if bg.rate_hz is None else round(bg.rate_hz, 4),
+        "background_rate_share": round(bg.share, 4),
+        "background_rate_neighbour_correlation": round(bg.neighbour_correlation, 4),
+    }
 
 
 def _arrangement_note(s: dict) -> str:
@@ -62,6 +78,22 @@ def _arrangement_note(s: dict) -> str:
     if src == "camera name":
         return " (not recorded in the file; taken from the camera's name)"
     return ""
+
+
+def _noise_line(s: dict) -> str:
+    hot = f"{s['hot_pixels']} hot pixel{'' if s['hot_pixels'] == 1 else 's'}"
+    if s["background_rate_hz"] is None:
+        why = (
+            "the parts the frames show still fire together: a motion the frames blur"
+            if s["background_rate_neighbour_correlation"] > MAX_NEIGHBOUR_CORRELATION
+            else "too little of the frames still, flat and well exposed"
+        )
+        return f"sensor noise    {hot}; background activity not measurable ({why})"
+    return (
+        f"sensor noise    {hot}; background activity <= {s['background_rate_hz']:.3g} per "
+        f"pixel per second (read where the frames are still: "
+        f"{100 * s['background_rate_share']:.1f}% of pixel-windows)"
+    )
 
 
 def format_summary(s: dict) -> str:
@@ -91,6 +123,8 @@ def format_summary(s: dict) -> str:
             else ""
         )
     )
+    if "background_rate_hz" in s:
+        lines.append(_noise_line(s))
     lines.append(f"imu samples     {s['imu_samples']}")
     lines.append(f"triggers        {s['triggers']}")
     return "\n".join(lines)

@@ -188,11 +188,12 @@ class TrainConfig(BaseModel):
         0.0,
         ge=0,
         description="the sensor's background-activity rate per pixel (Hz, events of both "
-        "polarities; `evhdr info` on a recording of a still scene prints it as events per "
-        "pixel per second): L_e weighs a (pair, pixel) sample by 1 / (1 + 6 rate dt), dt its "
-        "pair's frame interval, normalised to a mean of 1 over the batch (train.noise_weights): "
-        "each noise event adds a random +-1 to a pair's net count, so a long window's count is "
-        "the less certain. 0 weighs every window alike. The default recording with 5 Hz of "
+        "polarities; `evhdr info` reads it where the frames show the scene still, its 'sensor "
+        "noise' line, an upper bound: 0.17 for the simulator's 0.1): L_e weighs a (pair, "
+        "pixel) sample by 1 / (1 + 6 rate dt), dt its pair's frame interval, normalised to a "
+        "mean of 1 over the batch (train.noise_weights): each noise event adds a random +-1 to "
+        "a pair's net count, so a long window's count is the less certain. 0 weighs every "
+        "window alike. The default recording with 5 Hz of "
         "noise: 28.41 -> 29.63 dB, 2.5 Hz: 30.27 -> 30.83, 1 Hz: 31.51 -> 31.40 (0.1 Hz: 31.59); "
         "studio at 5 Hz 26.21 -> 25.69 (SSIM and LPIPS better), so off: compare both on a noisy "
         "sensor (docs/benchmarks.md, 'A sensor with background activity or hot pixels')",

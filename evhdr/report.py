@@ -156,6 +156,8 @@ def _events_html(ds: Path) -> list[str]:
         sums = [int(np.abs(counts[k]).sum()) for k in range(len(pairs))]
         intra = f["intra/n_events"][:]
         silent = f.attrs.get("clipped_silent_share")  # datasets sliced before session 62 lack it
+        rate = f.attrs.get("background_rate_hz")  # nor these before session 77
+        allowance = int(f.attrs.get("silent_allowance", 0))
     steps = pairs[:, 1] - pairs[:, 0]
     # the longer windows overlap the shortest: one row per window (none for one frame)
     short = steps == (steps.min() if len(steps) else 0)
@@ -172,9 +174,17 @@ def _events_html(ds: Path) -> list[str]:
         windows = "0 inter-frame pairs (a single frame has no window between frames)"
     clipped = ""
     if silent is not None:
+        beyond = f" beyond the background activity's ({allowance} or fewer)" if allowance else ""
         clipped = (
-            f"<p>pixels clipped in every frame that send no event: {float(silent):.1%} (their "
-            "HDR is only a lower bound, the clip)</p>"
+            f"<p>pixels clipped in every frame that send no event{beyond}: {float(silent):.1%} "
+            "(their HDR is only a lower bound, the clip)</p>"
+        )
+    if rate is not None:
+        clipped += (
+            "<p>background activity, read where the frames are still: not measurable</p>"
+            if np.isnan(rate)
+            else "<p>background activity, read where the frames are still: at most "
+            f"{float(rate):.3g} events per pixel per second</p>"
         )
     return [
         "<h2>Events per window</h2><p>intra-exposure events per frame: "

@@ -16,9 +16,10 @@ from calibrate.camera import Camera, load_camera
 from calibrate.poses import PoseSet, load_poses
 from capture.aedat4 import read_aedat4
 from capture.errors import EvhdrError
+from capture.noise import background_rate, hot_pixel_mask, silent_allowance
 from capture.recording import Recording, channel_map, own_channel
 from reconstruct.config import SliceConfig
-from reconstruct.filters import background_activity_filter, hot_pixel_mask, refractory_filter
+from reconstruct.filters import background_activity_filter, refractory_filter
 from reconstruct.slicing import consecutive_counts, exposure_blur, last_events, pair_counts
 
 # The layout's revision, raised when training comes to read a field by default (2:
@@ -134,13 +135,7 @@ def build_dataset(
     chan = channel_map(w, h, rec.pixel_arrangement)
     mask = ~hot_pixel_mask(events, w, h, cfg.hot_pixel_sigmas)
     frames = rec.frames_rgb()[idx]
-    silent = clipped_silent_share(frames, cons_total, chan, mask)
-    if silent >= CLIPPED_SILENT_WARN:
-        warnings.append(
-            f"{silent:.1%} of the pixels are clipped in every frame and send no event, so "
-            "their HDR is only a lower bound (the clip); record with a shorter exposure to "
-            "see them"
-        )
+    noise_attrs = _clipped_and_silent(frames, starts, events, cons_total, chan, mask, warnings)
     if cam.distorted and cfg.undistort:
         frames, counts, totals, eexp, chan, mask, ages, polarity = _undistort(
             cam, frames, counts, totals, eexp, chan, mask, ages, polarity
@@ -166,21 +161,55 @@ def build_dataset(
         last_polarity=polarity,
     )
     attrs = _attrs(rec, recording, cfg, warnings, len(events))
-    _write(out, slices, cam, depth_range, {**attrs, "clipped_silent_share": silent})
+    _write(out, slices, cam, depth_range, {**attrs, **noise_attrs})
     return SliceResult(out, len(idx), len(pairs), warnings)
 
 
+def _clipped_and_silent(frames, starts, events, totals, channel, valid, warnings) -> dict:
+    """The sensor's background activity (read where the frames are still) and the share of
+    pixels clipped throughout that send no more events than it would, as the file's attributes;
+    a warning from CLIPPED_SILENT_WARN. Arrays as ``clipped_silent_share`` takes them, the
+    frames' exposure starts ``starts`` [N] us, the (filtered) ``events``."""
+    h, w = channel.shape
+    noise = background_rate(frames, starts, events, w, h, valid)
+    allowance = silent_allowance(noise.rate_hz, (int(starts[-1]) - int(starts[0])) * 1e-6)
+    silent = clipped_silent_share(frames, totals, channel, valid, allowance)
+    if silent >= CLIPPED_SILENT_WARN:
+        beyond = (
+            f" beyond what the sensor's background activity sends ({allowance} or fewer)"
+            if allowance
+            else ""
+        )
+        warnings.append(
+            f"{silent:.1%} of the pixels are clipped in every frame and send no event{beyond}, "
+            "so their HDR is only a lower bound (the clip); record with a shorter exposure "
+            "to see them"
+        )
+    return {
+        "clipped_silent_share": silent,
+        "silent_allowance": allowance,
+        "background_rate_hz": np.nan if noise.rate_hz is None else noise.rate_hz,
+        "background_rate_share": noise.share,
+    }
+
+
 def clipped_silent_share(
-    frames: np.ndarray, totals: np.ndarray, channel: np.ndarray, valid: np.ndarray
+    frames: np.ndarray,
+    totals: np.ndarray,
+    channel: np.ndarray,
+    valid: np.ndarray,
+    allowance: int = 0,
 ) -> float:
     """Share (0-1) of the ``valid`` pixels [H, W] whose own Bayer ``channel`` [H, W] (0 R, 1 G,
     2 B) is clipped (CLIP_LEVEL of the full scale or more) in every one of the ``frames``
-    [N, H, W, 3] (integer codes, or floats in 0-1) and that send no event between the first and
-    the last: ``totals`` [N-1, H, W] the events of either polarity between consecutive frames.
-    Such a pixel's radiance is known only to lie above the clip."""
+    [N, H, W, 3] (integer codes, or floats in 0-1) and that send no more than ``allowance``
+    events between the first and the last (what the sensor's background activity alone sends,
+    ``reconstruct.noise.silent_allowance``): ``totals`` [N-1, H, W] the events of either
+    polarity between consecutive frames. Such a pixel's radiance is known only to lie above the
+    clip."""
     full = np.iinfo(frames.dtype).max if np.issubdtype(frames.dtype, np.integer) else 1.0
     clipped = (own_channel(frames, channel) >= CLIP_LEVEL * full).all(0)
-    silent = (totals == 0).all(0) if len(totals) else np.ones_like(clipped)
+    silent = totals.sum(0) <= allowance if len(totals) else np.ones_like(clipped)
     n = int(valid.sum())
     return float((clipped & silent & valid).sum() / n) if n else 0.0
 

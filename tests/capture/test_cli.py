@@ -40,6 +40,22 @@ def test_capture_sim_then_info(tmp_path):
     text = runner.invoke(app, ["info", str(out)]).output
     assert "DAVIS346C_SIM00000" in text and "25.00 fps" in text and "triggers        16" in text
     assert f"{info['event_rate_per_pixel_hz']:.3g} per pixel per second" in text
+    # 40 x 30 pixels of a moving desk for 0.3 s: too few still, flat pixel-seconds for a rate
+    assert info["hot_pixels"] == 0 and info["background_rate_hz"] is None
+    assert "background activity not measurable (too little of the frames still" in text
+
+
+def test_info_reads_hot_pixels_and_the_background_rate(noisy_sim):
+    # 2 Hz of noise and 4 hot-pixel sites (some of two pixels): the hot pixels are counted, and
+    # the rate read where the frames are still is the noise's, not the 5 events per pixel per
+    # second of the whole recording
+    out, hot = str(noisy_sim["path"]), len(noisy_sim["sim"].hot_pixels)
+    info = json.loads(runner.invoke(app, ["info", out, "--json"]).output)
+    assert info["hot_pixels"] == hot
+    assert 1.8 < info["background_rate_hz"] < 2.5 < info["event_rate_per_pixel_hz"]
+    text = runner.invoke(app, ["info", out]).output
+    assert f"{hot} hot pixels; background activity <= " in text
+    assert f"<= {info['background_rate_hz']:.3g} per pixel per second (read where" in text
 
 
 def test_capture_sim_alternates_exposures_when_asked(tmp_path):

@@ -92,7 +92,12 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     # the share of pixels whose HDR is only a lower bound (clipped throughout, silent)
     with h5py.File(run / "slice" / "dataset.h5") as f:
         silent = float(f.attrs["clipped_silent_share"])
-    assert f"clipped in every frame that send no event: {silent:.1%}" in html
+        rate, allowance = float(f.attrs["background_rate_hz"]), int(f.attrs["silent_allowance"])
+    beyond = f" beyond the background activity's ({allowance} or fewer)" if allowance else ""
+    assert f"clipped in every frame that send no event{beyond}: {silent:.1%}" in html
+    # and the sensor's background activity where the recording lets it be read
+    read = "not measurable" if np.isnan(rate) else f"at most {rate:.3g} events per pixel"
+    assert f"background activity, read where the frames are still: {read}" in html
     assert "HDR PSNR (test views)" in output
     assert not list(run.glob(".*.partial"))
 
@@ -262,6 +267,29 @@ def test_report_of_a_one_frame_dataset_says_it_has_no_pairs(tmp_path):
     html = write_report(tmp_path, tmp_path / "report").read_text()
     assert "0 inter-frame pairs" in html and "median 7" in html
     assert "clipped in every frame" not in html  # sliced before the share was recorded
+
+
+def test_the_report_says_the_sensors_background_activity_and_its_allowance(tmp_path):
+    """A noisy sensor's dataset: the clipped-and-silent share names the events the noise
+    alone sends, and the rate read where the frames are still is shown; where it could not be
+    read, the report says so."""
+    from evhdr.report import write_report
+
+    (tmp_path / "slice").mkdir()
+    (tmp_path / "report").mkdir()
+    with h5py.File(tmp_path / "slice" / "dataset.h5", "w") as f:
+        f["inter/counts"] = np.zeros((1, 4, 6), np.int32)
+        f["inter/pairs"] = np.array([[0, 1]])
+        f["intra/n_events"] = np.array([7, 9])
+        f.attrs.update(clipped_silent_share=0.115, background_rate_hz=1.9747, silent_allowance=6)
+    html = write_report(tmp_path, tmp_path / "report").read_text()
+    assert "send no event beyond the background activity's (6 or fewer): 11.5%" in html
+    assert "read where the frames are still: at most 1.97 events per pixel per second" in html
+    with h5py.File(tmp_path / "slice" / "dataset.h5", "a") as f:
+        f.attrs.update(background_rate_hz=np.nan, silent_allowance=0)
+    html = write_report(tmp_path, tmp_path / "report").read_text()
+    assert "clipped in every frame that send no event: 11.5%" in html
+    assert "read where the frames are still: not measurable" in html
 
 
 def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():

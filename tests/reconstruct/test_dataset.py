@@ -6,13 +6,14 @@ import pytest
 from typer.testing import CliRunner
 
 from capture.errors import EvhdrError
+from capture.noise import silent_allowance
 from capture.sim.config import SimConfig
 from capture.sim.crf import WHITE_BALANCE, X_WHITE, apply_crf
 from capture.sim.events import LOG_EPS
 from capture.sim.record import record_simulation
 from evhdr.cli import app
 from reconstruct.config import SliceConfig
-from reconstruct.dataset import build_dataset, clipped_silent_share
+from reconstruct.dataset import CLIPPED_SILENT_WARN, build_dataset, clipped_silent_share
 
 
 @pytest.fixture(scope="module")
@@ -222,14 +223,43 @@ def test_the_dataset_records_its_clipped_silent_share(dataset):
         pairs = f["inter/pairs"][:]
         step1 = np.flatnonzero(pairs[:, 1] - pairs[:, 0] == 1)
         step1 = step1[np.argsort(pairs[step1, 0])]
+        rate = float(f.attrs["background_rate_hz"])
+        span_s = np.ptp(f["frames/timestamp_us"][:]) * 1e-6
+        allowance = int(f.attrs["silent_allowance"])
         want = clipped_silent_share(
             f["frames/rgb"][:],
             f["inter/event_total"][:][step1],
             f["pixels/channel"][:],
             f["pixels/valid"][:],
+            allowance,
         )
         got = float(f.attrs["clipped_silent_share"])
     assert len(step1) == len(pairs) // 2 + 1 and got == pytest.approx(want)
+    assert allowance == silent_allowance(None if np.isnan(rate) else rate, span_s)
+
+
+def test_a_noisy_sensors_clipped_pixels_count_as_silent_below_its_noise(noisy_dataset):
+    # 2 Hz of background activity sends most clipped pixels an event or more: counted as
+    # "no event" they would all but vanish from the share; counted against what the noise
+    # alone sends (the rate read where the frames are still) they stay
+    out, res = noisy_dataset
+    with h5py.File(out) as f:
+        rate = float(f.attrs["background_rate_hz"])
+        allowance = int(f.attrs["silent_allowance"])
+        span_s = np.ptp(f["frames/timestamp_us"][:]) * 1e-6
+        pairs = f["inter/pairs"][:]
+        step1 = np.flatnonzero(pairs[:, 1] - pairs[:, 0] == 1)
+        step1 = step1[np.argsort(pairs[step1, 0])]
+        totals = f["inter/event_total"][:][step1]
+        args = [f["frames/rgb"][:], totals, f["pixels/channel"][:], f["pixels/valid"][:]]
+        share = float(f.attrs["clipped_silent_share"])
+    assert 1.8 < rate < 2.5 and allowance == silent_allowance(rate, span_s) >= 3
+    assert share == pytest.approx(clipped_silent_share(*args, allowance))
+    assert share > 3 * clipped_silent_share(*args, 0) and share >= CLIPPED_SILENT_WARN
+    assert (
+        f"send no event beyond what the sensor's background activity sends ({allowance} or "
+        "fewer)" in " ".join(res.warnings)
+    )
 
 
 def test_slice_warns_when_many_pixels_are_clipped_and_silent(small_sim, tmp_path, monkeypatch):

@@ -5,7 +5,7 @@ from capture.recording import EVENT_DTYPE
 from capture.sim.config import SimConfig
 from capture.sim.record import record_simulation
 from reconstruct.dataset import build_dataset
-from reconstruct.filters import hot_pixel_mask, refractory_filter
+from reconstruct.filters import refractory_filter
 
 
 def test_refractory_filter_per_pixel():
@@ -25,46 +25,6 @@ def test_refractory_filter_window_runs_from_the_previous_event_kept_or_not():
     ev["t"] = [0, 60, 120, 180]
     ev["p"] = 1
     assert refractory_filter(ev, 1, 100)["t"].tolist() == [0]
-
-
-def test_hot_pixel_mask_finds_the_outlier():
-    rng = np.random.default_rng(0)
-    n = 20000
-    ev = np.zeros(n + 5000, EVENT_DTYPE)
-    ev["x"][:n] = rng.integers(0, 20, n)
-    ev["y"][:n] = rng.integers(0, 10, n)
-    ev["x"][n:], ev["y"][n:] = 7, 3
-    hot = hot_pixel_mask(ev, 20, 10)
-    assert hot[3, 7] and hot.sum() == 1
-
-
-def test_hot_pixel_mask_spares_a_busy_edge():
-    """A bright edge sweeping over columns 8-9 makes those pixels fire far more than the rest
-    of the sensor, like an emitter's outline; they fire with their neighbours, so they are
-    not hot. A pixel that fires alone beside the edge still is."""
-    rng = np.random.default_rng(0)
-    n, m = 20000, 30000
-    ev = np.zeros(n + m + 3000, EVENT_DTYPE)
-    ev["x"][:n] = rng.integers(0, 20, n)
-    ev["y"][:n] = rng.integers(0, 10, n)
-    ev["x"][n : n + m] = rng.integers(8, 10, m)  # ~1500 events per edge pixel, ~100 elsewhere
-    ev["y"][n : n + m] = rng.integers(0, 10, m)
-    ev["x"][n + m :], ev["y"][n + m :] = 3, 5  # a hot pixel: ~3100 events, no busy neighbour
-    hot = hot_pixel_mask(ev, 20, 10)
-    assert hot[5, 3] and hot.sum() == 1
-
-
-def test_hot_pixel_mask_finds_an_adjacent_pair():
-    """Two adjacent hot pixels each fire as much as the other; the neighbourhood test compares
-    a pixel with the ring two away, so the pair does not hide itself."""
-    rng = np.random.default_rng(0)
-    n = 20000
-    ev = np.zeros(n + 6000, EVENT_DTYPE)
-    ev["x"][:n] = rng.integers(0, 20, n)
-    ev["y"][:n] = rng.integers(0, 10, n)
-    ev["x"][n:], ev["y"][n:] = np.repeat([3, 4], 3000), 5
-    hot = hot_pixel_mask(ev, 20, 10)
-    assert hot[5, 3] and hot[5, 4] and hot.sum() == 2
 
 
 def test_simulated_hot_pixels_are_masked_and_nothing_else(tmp_path):
