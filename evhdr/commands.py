@@ -63,22 +63,31 @@ def render_cmd(
 @user_errors
 def eval_cmd(
     run: Path = typer.Argument(..., help="run folder from `evhdr train`"),
-    gt: Path = typer.Option(..., "--gt", help="ground-truth folder (docs/ground-truth.md)"),
+    gt: Path | None = typer.Option(
+        None, "--gt", help="ground-truth folder (docs/ground-truth.md); without: the frames only"
+    ),
     views: str = typer.Option("test", "--views", help="test, train or all"),
     json_out: Path | None = typer.Option(None, "--json", help="write the results as JSON"),
 ) -> None:
-    """Evaluate a run against ground truth: HDR PSNR/SSIM/LPIPS raw and scale-fitted."""
+    """Evaluate a run: against ground truth (HDR PSNR/SSIM/LPIPS raw and scale-fitted, LDR, CRF)
+    and against its recorded frames (each rendered at its pose, exposure and blur)."""
 
+    from evhdr import frames_eval
     from evhdr.evaluate import evaluate, to_json, to_markdown
     from evhdr.export import load_run
 
     if views not in ("test", "train", "all"):
         raise EvhdrError(f"--views {views!r}: choose test, train or all.")
-    if not (gt / "transforms.json").exists():
+    if gt is not None and not (gt / "transforms.json").exists():
         raise EvhdrError(
             f"{gt}: no transforms.json; ground truth needs the format of docs/ground-truth.md."
         )
-    res = evaluate(load_run(run), gt, views)
+    r = load_run(run)
+    frames = frames_eval.evaluate_frames(r, views)
+    res = {"note": "no ground truth"} if gt is None else evaluate(r, gt, views)
+    res["frames"] = frames
     if json_out:
         json_out.write_text(to_json(res))
-    typer.echo(to_markdown(res))
+    if gt is not None:
+        typer.echo(to_markdown(res) + "\n")
+    typer.echo(frames_eval.to_markdown(frames))

@@ -46,6 +46,15 @@ def _sha256(path: Path) -> str:
     return file_sha256(path)
 
 
+def _made(folder: Path, key: str) -> Path | None:
+    """``folder`` when the stage there finished under ``key`` (made from these inputs), else
+    None."""
+    manifest = folder / "manifest.json"
+    if manifest.exists() and json.loads(manifest.read_text()).get("key") == key:
+        return folder
+    return None
+
+
 @cache
 def _code_hash() -> str:
     """sha256 of evhdr's own source, the .py files of CODE_PACKAGES (their names and bytes):
@@ -257,22 +266,44 @@ class Pipeline:
             out[v] = render_views(run, tmp / v, v, exps, scale, n_path=self.cfg.export.path_frames)
         return out
 
-    def evaluate(self, tmp: Path, record_dir: Path, slice_dir: Path, train_dir: Path) -> dict:
+    def evaluate(
+        self,
+        tmp: Path,
+        record_dir: Path,
+        slice_dir: Path,
+        train_dir: Path,
+        export_dir: Path | None,
+    ) -> dict:
+        """Against the ground truth where there is one, and always against the recorded frames
+        of the views (evhdr.frames_eval): metrics.json's "frames", read off the renders of an
+        export stage of this training (``export_dir``, None when it is not) where it made them
+        at the frames' size (the same numbers: renders are deterministic), else rendered."""
         from evhdr.evaluate import evaluate, to_json
         from evhdr.export import load_run
+        from evhdr.frames_eval import evaluate_frames
 
         gt = self.cfg.evaluate.gt
         if gt == "auto":
             gt = record_dir / "gt" if (record_dir / "gt").exists() else None
-        if gt is None:
-            (tmp / "metrics.json").write_text(json.dumps({"note": "no ground truth"}))
-            return {"note": "no ground truth"}
         views = self.cfg.evaluate.views
         if views == "test" and self.cfg.train.holdout_every <= 1:
             views = "train"
-        res = evaluate(load_run(train_dir, slice_dir / "dataset.h5"), gt, views)
+        run = load_run(train_dir, slice_dir / "dataset.h5")
+        at_size = export_dir is not None and self.cfg.export.scale == 1.0
+        rendered = export_dir / views / "hdr" if at_size else None
+        frames = evaluate_frames(run, views, rendered)
+        if gt is None:
+            res = {"note": "no ground truth", "frames": frames}
+            (tmp / "metrics.json").write_text(to_json(res))
+            return {"note": "no ground truth", "frames": frames["mean"], "set": views}
+        res = {**evaluate(run, gt, views), "frames": frames}
         (tmp / "metrics.json").write_text(to_json(res))
-        return {"mean": res["mean"], "set": res["set"], "alignment": res["alignment"]}
+        return {
+            "mean": res["mean"],
+            "set": res["set"],
+            "alignment": res["alignment"],
+            "frames": frames["mean"],
+        }
 
     # --- the whole run ----------------------------------------------------------------
     def run(
@@ -319,7 +350,9 @@ class Pipeline:
             "slice": lambda t: self.slice(t, d["record"], d["poses"]),
             "train": lambda t: self.train(t, d["slice"]),
             "export": lambda t: self.export(t, d["slice"], d["train"]),
-            "evaluate": lambda t: self.evaluate(t, d["record"], d["slice"], d["train"]),
+            "evaluate": lambda t: self.evaluate(
+                t, d["record"], d["slice"], d["train"], _made(d["export"], keys["export"])
+            ),
             "report": lambda t: self.report(t),
         }
         for i, name in enumerate(STAGES):

@@ -73,7 +73,9 @@ class ExportConfig(Strict):
 
 class EvaluateConfig(Strict):
     gt: Path | Literal["auto"] | None = Field(
-        "auto", description="ground-truth folder; auto = the simulator's; None = skip"
+        "auto",
+        description="ground-truth folder; auto = the simulator's; None = none (the recorded "
+        "frames only: evhdr.frames_eval scores them with or without ground truth)",
     )
     views: Literal["test", "train", "all"] = Field("test", description="views evaluated")
 

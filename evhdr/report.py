@@ -78,7 +78,7 @@ def write_report(run_dir: Path, stage_dir: Path) -> Path:
 
 def _metrics_html(path: Path) -> list[str]:
     """The evaluate stage's metrics.json: the mean figures, the fitted scale, what the
-    protocol's clip hides, the pose alignment, the error by level."""
+    protocol's clip hides, the pose alignment, the error by level; the recorded frames'."""
     if not path.exists():
         return []
     m = json.loads(path.read_text())
@@ -103,6 +103,14 @@ def _metrics_html(path: Path) -> list[str]:
         )
     if m.get("by_level"):
         parts.append(_level_html(m["by_level"]))
+    if "frames" in m:  # evhdr.frames_eval, with or without ground truth
+        f = m["frames"]
+        rows = [(f"{k} ({f['set']} frames)", v) for k, v in f["mean"].items()]
+        parts.append(
+            "<h2>Recorded frames (each rendered at its pose, exposure and blur through the "
+            "learned CRF; a prediction at or above a frame's clip counts as right there)</h2>"
+            + _table(rows)
+        )
     return parts
 
 

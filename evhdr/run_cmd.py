@@ -41,6 +41,12 @@ def run_cmd(
             f"global scale, {m['hdr_psnr_raw']:.2f} dB raw; SSIM {m['hdr_ssim']:.3f}; "
             f"LPIPS {f'{lp:.3f}' if isinstance(lp, float) else lp}"
         )
+    if ev and "frames" in ev.info:  # evhdr.frames_eval: also without ground truth
+        f = ev.info["frames"]
+        typer.echo(
+            f"  recorded {ev.info['set']} frames: PSNR {f['frame_psnr']:.2f} dB, SSIM "
+            f"{f['frame_ssim']:.3f} (each rendered at its pose, exposure and blur)"
+        )
     tr = res.get("train")
     if tr and "threshold" in tr.info:  # TrainConfig.event_threshold_learned
         typer.echo(f"  contrast threshold learned: {tr.info['threshold']['theta']:.3g}")

@@ -66,6 +66,17 @@ def test_the_rate_is_read_where_the_frames_are_still_and_flat():
     assert everything > 3 * got.rate_hz
 
 
+def test_sixteen_bit_float_and_one_channel_frames_read_alike():
+    # a DAVIS's frames may come as 16-bit codes, one channel (a mono camera), or floats
+    rng = np.random.default_rng(7)
+    frames, sig = _scene(rng)
+    events = _sorted(sig, _noise(rng, 3.0, _all_pixels()))
+    want = background_rate(frames, STARTS, events, W, H)
+    for other in (frames.astype(np.uint16) * 257, frames / 255.0, frames[..., :1]):
+        got = background_rate(other, STARTS, events, W, H)
+        assert got.rate_hz == pytest.approx(want.rate_hz) and got.share == want.share
+
+
 def test_no_still_flat_pixel_gives_no_rate():
     rng = np.random.default_rng(1)
     frames, sig = _scene(rng)

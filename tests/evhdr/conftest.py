@@ -40,3 +40,12 @@ def tiny_dataset(tmp_path_factory):
     tr = json.loads((gt / "transforms.json").read_text())
     hdr = np.stack([read_exr(gt / f["file_path"]) for f in tr["frames"]])
     return {"path": folder / "ds.h5", "hdr": hdr, "sim": sim, "gt": gt}
+
+
+@pytest.fixture(scope="session")
+def full_run(tiny_dataset, tmp_path_factory):
+    """``tiny_dataset`` trained with the default settings at TINY's size: (trainer, folder)."""
+    from evhdr.train import train
+
+    out = tmp_path_factory.mktemp("run_full")
+    return train(tiny_dataset["path"], out, tiny_config(), progress=False), out

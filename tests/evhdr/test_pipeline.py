@@ -100,6 +100,72 @@ def test_every_stage_writes_its_outputs(tiny_pipeline):
     assert f"background activity, read where the frames are still: {read}" in html
     assert "HDR PSNR (test views)" in output
     assert not list(run.glob(".*.partial"))
+    # the recorded held-out frames against the run's prediction: metrics, summary, report
+    frames = metrics["frames"]
+    with h5py.File(run / "slice" / "dataset.h5") as f:
+        n = len(f["frames/timestamp_us"])
+    assert [v["index"] for v in frames["views"]] == list(range(1, n, 2))  # holdout_every 2
+    psnr = frames["mean"]["frame_psnr"]
+    assert np.isfinite(psnr) and f"recorded test frames: PSNR {psnr:.2f} dB" in output
+    assert "<h2>Recorded frames (each rendered at its pose" in html
+    assert f"<th>frame_psnr (test frames)</th><td>{psnr:.3f}</td>" in html
+    # read off export's renders of the held-out views: the figures of rendering them again
+    from evhdr.export import load_run
+    from evhdr.frames_eval import evaluate_frames
+
+    again = evaluate_frames(load_run(run / "train", run / "slice" / "dataset.h5"), "test")
+    assert again["mean"] == pytest.approx(frames["mean"], rel=1e-6)
+
+
+def test_the_recorded_frames_are_scored_off_exports_renders(tiny_pipeline, monkeypatch):
+    # export rendered the held-out views at their size: the frames' figures need no render
+    import evhdr.frames_eval as fe
+    from evhdr.export import load_run
+
+    folder, _, _ = tiny_pipeline
+    run = folder / "runs" / "tiny"
+    want = json.loads((run / "evaluate" / "metrics.json").read_text())["frames"]["mean"]
+
+    def no_render(*a, **k):
+        raise AssertionError("rendered a view export had made")
+
+    monkeypatch.setattr(fe, "render_image", no_render)
+    r = load_run(run / "train", run / "slice" / "dataset.h5")
+    got = fe.evaluate_frames(r, "test", run / "export" / "test" / "hdr")
+    assert got["mean"] == want
+
+
+def test_evaluate_reads_only_an_export_of_the_same_training(tmp_path):
+    from evhdr.pipeline import _made
+
+    (tmp_path / "manifest.json").write_text(json.dumps({"key": "abc"}))
+    assert _made(tmp_path, "abc") == tmp_path
+    assert _made(tmp_path, "another training's") is None
+    assert _made(tmp_path / "missing", "abc") is None
+    (tmp_path / "manifest.json").write_text(json.dumps({"key": "xyz"}))  # export ran again
+    assert _made(tmp_path, "abc") is None
+
+
+def test_without_ground_truth_the_recorded_frames_are_scored(tiny_pipeline, tmp_path):
+    """evaluate.gt null (a real camera's recording): no ground-truth figure, but the held-out
+    frames against the run's prediction, in metrics.json, the summary and the report."""
+    import shutil
+
+    folder, _, _ = tiny_pipeline
+    shutil.copytree(folder / "runs" / "tiny", tmp_path / "runs" / "tiny")
+    path = tmp_path / "pipeline.yaml"
+    cfg = {**TINY, "runs_dir": "runs", "evaluate": {"gt": None}}
+    path.write_text(yaml.safe_dump(cfg))
+    res = CliRunner().invoke(app, ["run", str(path), "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert res.output.count("up to date, skipped") == 5  # only evaluate and report ran
+    run = tmp_path / "runs" / "tiny"
+    metrics = json.loads((run / "evaluate" / "metrics.json").read_text())
+    assert metrics["note"] == "no ground truth" and "mean" not in metrics
+    psnr = metrics["frames"]["mean"]["frame_psnr"]
+    assert "HDR PSNR" not in res.output and f"recorded test frames: PSNR {psnr:.2f}" in res.output
+    html = (run / "report.html").read_text()
+    assert "<h2>Recorded frames" in html and "HDR-NeRF protocol" not in html
 
 
 CHROMIUM = "/usr/bin/chromium"

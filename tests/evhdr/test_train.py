@@ -27,12 +27,6 @@ def _renders(trainer_or_run, views=VIEWS):
 
 
 @pytest.fixture(scope="module")
-def full_run(tiny_dataset, tmp_path_factory):
-    out = tmp_path_factory.mktemp("run_full")
-    return train(tiny_dataset["path"], out, tiny_config(), progress=False), out
-
-
-@pytest.fixture(scope="module")
 def frames_only_run(tiny_dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("run_frames")
     return train(
