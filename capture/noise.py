@@ -126,7 +126,8 @@ def background_rate(
     seconds = 0.0
     moments = np.zeros(5)  # sums of c, b, c^2, b^2, c b: a cell's count, its neighbours' mean
     prev_k, prev = -1, None
-    for k in _windows(len(frames)):
+    read = _windows(len(frames))
+    for k in read:
         if prev_k != k - 1:  # the windows read are not consecutive
             prev = _log_grey(frames[k - 1], full)
         cur = _log_grey(frames[k], full)
@@ -146,7 +147,7 @@ def background_rate(
         n_events += int(c.sum())
         seconds += n * (int(starts_us[k]) - int(starts_us[k - 1])) * 1e-6
         prev_k, prev = k, cur
-    windows = len(_windows(len(frames))) * int(use.sum())
+    windows = len(read) * int(use.sum())
     corr = _correlation(moments, cells)
     measured = seconds >= MIN_PIXEL_SECONDS and corr <= MAX_NEIGHBOUR_CORRELATION
     return BackgroundRate(
