@@ -69,3 +69,8 @@ profiles:
     name: mono
     source:
       sim: {pixel_arrangement: MONO}
+  linear:              # a sensor whose frames are its linear read-out, trained with a linear G
+    name: linear
+    source:
+      sim: {crf: linear}
+    train: {crf_model: linear}

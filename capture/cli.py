@@ -37,7 +37,7 @@ def capture_cmd(
     board: str = typer.Option("charuco:7x5:40mm:30mm:DICT_5X5_100", help="sim: board spec"),
     resolution: str = typer.Option("346x260", help="sim: WIDTHxHEIGHT"),
     seed: int = typer.Option(0, help="sim: random seed"),
-    crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5 or smooth"),
+    crf: str = typer.Option("gamma2.2", help="sim: gamma2.2, gamma5, smooth or linear"),
     exposure: str | None = typer.Option(None, help="sim: exposure, e.g. 10ms (preset's if unset)"),
     alternate_exposure: float = typer.Option(
         1.0, help="sim, davis: exposure multiplier of every other block of frames (1 = one)"

@@ -293,6 +293,17 @@ class TrainConfig(BaseModel):
         "upper half. 0 -> 1 at the pipeline's size: desk under-exposed 27.81 -> 28.10 dB, CRF RMS "
         "0.035 -> 0.018 (docs/settings.md)",
     )
+    crf_model: Literal["learned", "linear"] = Field(
+        "learned",
+        description="the response G: 'learned', a monotone MLP per channel (the paper's); "
+        "'linear', a sensor whose frames are its raw linear read-out, black level removed, "
+        "clipped at white, only a gain per channel learned (crf.LinearCRF): its shape known, "
+        "the frames hold the field's log contrast too. Learned -> linear on a linear sensor's "
+        "desk over-exposed (346x260, 2000 steps): the suite's recording 28.96 -> 30.86 dB, the "
+        "pipeline's linear profile 30.60 -> 30.57; on gamma-2.2 frames 31.91 -> 20.99. Learned "
+        "by default; linear for frames known to be linear (docs/benchmarks.md, 'A sensor with a "
+        "linear response')",
+    )
     crf_monotone: bool = Field(True, description="monotone CRF parameterisation")
     crf_hidden: int = Field(32, ge=2, description="hidden units per CRF channel")
     use_eexp: bool = Field(True, description="model intra-exposure blur with E_exp (Eq. 7)")
@@ -348,6 +359,13 @@ class TrainConfig(BaseModel):
     def _reading(cls, v: bool, info: ValidationInfo) -> bool:
         if v and info.data.get("event_expected"):
             raise ValueError("learns the reading that event_expected fixes, so use one of the two")
+        return v
+
+    @field_validator("crf_model")
+    @classmethod
+    def _crf_model(cls, v: str, info: ValidationInfo) -> str:
+        if v == "linear" and info.data.get("frame_read_noise"):
+            raise ValueError("has no read-noise model; train it with frame_read_noise false")
         return v
 
     @field_validator("event_polarity_offset")

@@ -10,7 +10,16 @@ whose monotonicity is then only measured.
 exposure) to 1 (its MLP's two limits are mapped there), the sensor adds Gaussian noise of a
 learned std per channel to the exposure before G clips it at zero, and ``observed`` gives the
 mean recorded value. A frame's noise floor is then the noise's, not a toe in G that the
-radiance of every shadow has to follow."""
+radiance of every shadow has to follow.
+
+``LinearCRF`` is the response of a sensor whose frames are its raw, linear read-out, black level
+removed (what a DAVIS's APS frames are meant to be): G(x) = min(e^(x + g), 1) per channel, only
+its gain g learned. Its shape known, the frames hold the field's log contrast too (a field whose
+log radiance is the truth's times k fits no line through the origin for k != 1), where through
+a learned G a field k times the truth's fits frames of one exposure as well. They hold it
+loosely: clipped and 8-bit-dark pixels say little, and a threshold learned beside it
+(TrainConfig.event_threshold_learned) still follows the events (docs/benchmarks.md, "A sensor
+with a linear response")."""
 
 from __future__ import annotations
 
@@ -35,12 +44,15 @@ READ_NOISE_START = 0.02  # the learned noise std's start, in exposure units (G(0
 
 
 class CRF(nn.Module):
+    channels: int
+
     def __init__(
         self, hidden: int = 32, monotone: bool = True, channels: int = 3, read_noise: bool = False
     ) -> None:
         super().__init__()
         self.monotone = monotone
         self.read_noise = read_noise
+        self.channels = channels
         if read_noise:  # ln of the noise std per channel, in exposure (e^ln_exposure) units
             self.ln_noise = nn.Parameter(torch.full((channels,), math.log(READ_NOISE_START)))
         # start as a gentle S-curve through (0, 0.5): about 0.1 LDR per unit of log exposure,
@@ -88,6 +100,41 @@ class CRF(nn.Module):
         return self(ln_exposure[:, None].expand(-1, c))
 
 
+class LinearCRF(nn.Module):
+    """A linear sensor's response, clipped at white: ln_exposure [N, C] -> min(e^(ln_exposure +
+    g_c), 1), g_c the learned log gain of channel c (starts at ln 0.5: G(0) = 0.5, as L_u
+    asks). Where it clips, the gradient passes as if it did not, so that a pixel rendered
+    above white where its frame is not gets pulled down (clipped frame values ask for "at least
+    white", which the clip gives at no cost). Interface as ``CRF``'s; no read-noise model."""
+
+    read_noise = False
+
+    def __init__(self, channels: int = 3) -> None:
+        super().__init__()
+        self.channels = channels
+        self.ln_gain = nn.Parameter(torch.full((channels,), math.log(0.5)))
+
+    def forward(self, ln_exposure: torch.Tensor) -> torch.Tensor:
+        y = torch.exp(ln_exposure + self.ln_gain)
+        return y.detach().clamp(max=1.0) + (y - y.detach())  # the clip's value, the line's slope
+
+    def observed(self, ln_exposure: torch.Tensor) -> torch.Tensor:
+        """The LDR value a frame records: G itself (no noise model)."""
+        return self(ln_exposure)
+
+    @torch.no_grad()
+    def curve(self, ln_exposure: torch.Tensor) -> torch.Tensor:
+        """Sample the response: ln_exposure [K] -> [K, C]."""
+        return self(ln_exposure[:, None].expand(-1, self.channels))
+
+
+def build_crf(model: str, hidden: int = 32, monotone: bool = True, read_noise: bool = False):
+    """TrainConfig.crf_model's response: "learned" (``CRF``) or "linear" (``LinearCRF``)."""
+    if model == "linear":
+        return LinearCRF()
+    return CRF(hidden, monotone, read_noise=read_noise)
+
+
 def log_convexity(ln_g: torch.Tensor, step: float) -> torch.Tensor:
     """How far a sampled response's log bends upward: ln_g [K, C] = ln G at K points ``step``
     apart in log exposure -> mean over points and channels of max(0, d^2 ln G / ds^2)^2
@@ -104,9 +151,14 @@ def log_convexity(ln_g: torch.Tensor, step: float) -> torch.Tensor:
 def crf_log_convexity(crf: CRF, lo: float, hi: float, n: int = 65) -> torch.Tensor:
     """``log_convexity`` of ``crf`` sampled at n points over [lo, hi] (its input: log
     exposure), differentiable in the CRF's parameters."""
-    s = torch.linspace(lo, hi, n, device=crf.b2.device)
-    g = crf(s[:, None].expand(-1, crf.b2.shape[0]))
+    s = torch.linspace(lo, hi, n, device=crf_device(crf))
+    g = crf(s[:, None].expand(-1, crf.channels))
     return log_convexity(torch.log(g.clamp(min=1e-6)), (hi - lo) / (n - 1))
+
+
+def crf_device(crf: nn.Module) -> torch.device:
+    """The device a response's parameters are on."""
+    return next(crf.parameters()).device
 
 
 def monotonicity(curve: torch.Tensor) -> float:

@@ -8,7 +8,7 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from evhdr.crf import CRF
+from evhdr.crf import CRF, LinearCRF, crf_device
 
 UNIT_LEVEL = 0.5  # G(0), the LDR level of unit exposure: the midpoint of the pixel range
 
@@ -173,7 +173,7 @@ def frame_loss(
     return r.pow(2).mean()
 
 
-def unit_exposure_loss(crf: CRF, c0: float = UNIT_LEVEL) -> torch.Tensor:
+def unit_exposure_loss(crf: CRF | LinearCRF, c0: float = UNIT_LEVEL) -> torch.Tensor:
     """L_u: (G(0) - C0)^2 per channel, C0 the midpoint of the pixel range."""
-    zero = torch.zeros(1, crf.b2.shape[0], device=crf.b2.device)
+    zero = torch.zeros(1, crf.channels, device=crf_device(crf))
     return (crf(zero) - c0).pow(2).mean()

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from evhdr.crf import CRF
+from evhdr.crf import CRF, LinearCRF
 from evhdr.fields import MLPField, TensorVMField
 from evhdr.render import OccupancyGrid, composite, ray_box, stratified_samples, weights
 
@@ -43,7 +43,7 @@ class EvHDRModel(nn.Module):
         near: float,
         far: float,
         n_samples: int = 96,
-        crf: CRF | None = None,
+        crf: CRF | LinearCRF | None = None,
         occupancy_res: int = 64,
         reading: nn.Module | None = None,
         balance: nn.Module | None = None,

@@ -19,7 +19,7 @@ import yaml
 from calibrate.poses import PoseSet
 from capture.errors import EvhdrError
 from evhdr.config import TrainConfig
-from evhdr.crf import CRF, crf_log_convexity
+from evhdr.crf import build_crf, crf_log_convexity
 from evhdr.data import TrainData, frustum_aabb, load_dataset
 from evhdr.losses import (
     EventReading,
@@ -57,7 +57,7 @@ def build_model(cfg: TrainConfig, data: TrainData) -> EvHDRModel:
     bias = -math.log(float(data.exposure_s.median()))  # G's input starts near 0: mid-grey
     res = cfg.grid_res_start if cfg.upsample_at else cfg.grid_res
     field = build_field(cfg.field, bias, res, cfg.viewdirs)
-    crf = CRF(cfg.crf_hidden, cfg.crf_monotone, read_noise=cfg.frame_read_noise)
+    crf = build_crf(cfg.crf_model, cfg.crf_hidden, cfg.crf_monotone, cfg.frame_read_noise)
     reading = None
     if cfg.event_reading_learned:
         reading = EventReading(cfg.theta or data.theta, cfg.event_reading_start_slope)

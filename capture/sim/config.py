@@ -46,7 +46,9 @@ class SimConfig(BaseModel):
         "frame (a training set that holds out odd frames) alternate too",
     )
     gain: float | None = Field(None, gt=0, description="sensor gain; None = the preset's")
-    crf: Literal["gamma2.2", "gamma5", "smooth"] = Field("gamma2.2", description="response")
+    crf: Literal["gamma2.2", "gamma5", "smooth", "linear"] = Field(
+        "gamma2.2", description="response ('linear': a raw linear read-out, as a DAVIS's APS)"
+    )
     read_noise: float = Field(0.002, ge=0, description="read noise, std in normalised exposure")
     full_well: float = Field(4000.0, gt=0, description="shot noise: electrons at saturation")
     mosaic_frames: bool = Field(

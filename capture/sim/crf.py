@@ -10,7 +10,7 @@ import numpy as np
 X_WHITE = 0.004  # radiance * seconds that saturates a channel at gain 1
 WHITE_BALANCE = (1.0, 0.92, 1.1)  # per-channel (R, G, B) sensitivity
 MONO_BALANCE = (1.0, 1.0, 1.0)  # a mono sensor: one sensitivity (its grey radiance in R, G, B)
-CRFS = ("gamma2.2", "gamma5", "smooth")
+CRFS = ("gamma2.2", "gamma5", "smooth", "linear")
 
 
 def normalised_exposure(
@@ -28,6 +28,8 @@ def apply_crf(name: str, x: np.ndarray) -> np.ndarray:
         return x ** (1 / 2.2)
     if name == "gamma5":
         return x ** (1 / 5)
+    if name == "linear":  # a raw linear read-out (a DAVIS's APS)
+        return x
     if name == "smooth":  # a smooth non-gamma curve: an S-shaped film-like response
         a = 3.5
         y = (1 - np.exp(-a * x)) / (1 - np.exp(-a))

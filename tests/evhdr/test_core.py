@@ -10,7 +10,7 @@ import torch
 from calibrate.camera import Camera, camera_rays
 from capture.sim.crf import CRFS, apply_crf, crf_table
 from capture.sim.events import EventGenerator
-from evhdr.crf import CRF, crf_log_convexity, log_convexity, monotonicity
+from evhdr.crf import CRF, LinearCRF, crf_log_convexity, log_convexity, monotonicity
 from evhdr.losses import (
     EventReading,
     PolarityBalance,
@@ -359,6 +359,24 @@ def test_the_threshold_scale_learns_the_sensors_threshold_from_two_exposures():
         (l_e + l_c + 0.5 * unit_exposure_loss(crf)).backward()
         opt.step()
     assert scale.summary(theta_given)["theta"] == pytest.approx(theta_true, abs=0.03)
+
+
+def test_the_linear_response_is_a_line_through_the_origin_clipped_at_white():
+    """G(0) = 0.5 (as L_u asks), doubling the exposure doubles G below white, 1 above; where it
+    clips, a pixel rendered above white whose frame is not is still pulled down."""
+    crf = LinearCRF()
+    x = torch.tensor([[0.0, 0.0, 0.0], [math.log(0.5)] * 3, [1.0] * 3])
+    y = crf(x)
+    assert torch.allclose(y[0], torch.full((3,), 0.5)) and torch.allclose(y[1], y[0] / 2)
+    assert torch.all(y[2] == 1.0)
+    assert float(unit_exposure_loss(crf).detach()) == pytest.approx(0.0, abs=1e-12)
+    assert monotonicity(crf.curve(torch.linspace(-20, 20, 400))) == 1.0
+    ln_r = torch.full((1, 3), 1.0, requires_grad=True)  # G = e^1 / 2 = 1.36: clipped to 1
+    frame_loss(crf.observed(ln_r), torch.full((1, 3), 0.9)).backward()
+    assert torch.all(ln_r.grad > 0)  # descent lowers it
+    ln_r.grad = None
+    frame_loss(crf.observed(ln_r), torch.ones(1, 3)).backward()  # a clipped frame: no pull
+    assert torch.all(ln_r.grad == 0)
 
 
 def test_hdr_metrics_scale_fit_and_identity():

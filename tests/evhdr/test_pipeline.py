@@ -361,7 +361,8 @@ def test_the_report_says_the_sensors_background_activity_and_its_allowance(tmp_p
 def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
     # the benchmark checks' profiles: each writes its own run folder and differs from the
     # default in the one simulator setting its comment names (a wrong key fails on load); the
-    # blur profile also deblurs its frames for COLMAP, as a user would on blurred frames
+    # blur profile also deblurs its frames for COLMAP, as a user would on blurred frames, and
+    # the linear one trains the response its sensor has
     path = Path(__file__).resolve().parents[2] / "pipeline.yaml"
     base = load_pipeline(path).model_dump()
     changed = {
@@ -370,8 +371,9 @@ def test_the_repositorys_profiles_each_change_the_recording_in_one_setting():
         "blur": {"preset": "blur"},
         "under-exposed": {"preset": "under-exposed"},
         "mono": {"pixel_arrangement": "MONO"},
+        "linear": {"crf": "linear"},
     }
-    also = {"blur": {"poses": {"deblur": True}}}
+    also = {"blur": {"poses": {"deblur": True}}, "linear": {"train": {"crf_model": "linear"}}}
     for name, sim in changed.items():
         cfg = load_pipeline(path, name).model_dump()
         assert cfg["name"] == name

@@ -1,6 +1,7 @@
 """End-to-end model tests on a tiny simulated dataset (CPU, a few hundred steps)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ from capture.errors import EvhdrError
 from capture.exr import read_exr
 from capture.sim.config import SimConfig
 from capture.sim.record import record_simulation
-from evhdr.crf import monotonicity
+from evhdr.crf import LinearCRF, monotonicity
 from evhdr.export import load_run, render_image, render_views
 from evhdr.losses import EventReading
 from evhdr.metrics import fit_scale, hdr_metrics
@@ -605,6 +606,17 @@ def test_a_learned_threshold_needs_training_frames_of_two_exposures(tiny_dataset
     with pytest.raises(EvhdrError, match="every training frame has the same exposure"):
         train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
     assert not (tmp_path / "r" / "checkpoint.pt").exists()
+
+
+def test_a_linear_response_trains_its_gain_and_comes_back_with_the_run(tiny_dataset, tmp_path):
+    cfg = tiny_config(iters=5, crf_model="linear")
+    t = train(tiny_dataset["path"], tmp_path / "r", cfg, progress=False)
+    assert isinstance(t.model.crf, LinearCRF)
+    gain = t.model.crf.ln_gain.detach().cpu()
+    assert not torch.equal(gain, torch.full((3,), math.log(0.5)))  # it trained
+    run = load_run(tmp_path / "r")
+    assert isinstance(run.model.crf, LinearCRF)
+    assert torch.equal(run.model.crf.ln_gain.detach().cpu(), gain)
 
 
 def test_the_learned_threshold_trains_and_comes_back_with_the_run(tmp_path):
