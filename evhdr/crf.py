@@ -128,7 +128,9 @@ class LinearCRF(nn.Module):
         return self(ln_exposure[:, None].expand(-1, self.channels))
 
 
-def build_crf(model: str, hidden: int = 32, monotone: bool = True, read_noise: bool = False):
+def build_crf(
+    model: str, hidden: int = 32, monotone: bool = True, read_noise: bool = False
+) -> CRF | LinearCRF:
     """TrainConfig.crf_model's response: "learned" (``CRF``) or "linear" (``LinearCRF``)."""
     if model == "linear":
         return LinearCRF()
