@@ -72,6 +72,13 @@ def test_the_learned_reading_refuses_the_fixed_one():
     assert load_train_config(None, event_reading_learned=True).event_reading_learned
 
 
+def test_the_linear_response_refuses_the_read_noise_model_it_has_not():
+    with pytest.raises(EvhdrError, match=r"^training setting crf_model: .*frame_read_noise false"):
+        load_train_config(None, frame_read_noise=True, crf_model="linear")
+    assert load_train_config(None, crf_model="linear").crf_model == "linear"
+    assert load_train_config(None, frame_read_noise=True).crf_model == "learned"
+
+
 def test_the_learned_reading_is_the_default_and_another_reading_turns_it_off():
     cfg = load_train_config(None)
     assert cfg.event_reading_learned and cfg.event_reading_start_slope == 0.95
