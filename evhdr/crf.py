@@ -107,8 +107,6 @@ class LinearCRF(nn.Module):
     above white where its frame is not gets pulled down (clipped frame values ask for "at least
     white", which the clip gives at no cost). Interface as ``CRF``'s; no read-noise model."""
 
-    read_noise = False
-
     def __init__(self, channels: int = 3) -> None:
         super().__init__()
         self.channels = channels
