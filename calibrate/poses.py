@@ -57,12 +57,26 @@ def load_poses(path: str | Path, time_offset_us: int = 0) -> PoseSet:
     return _from_tum(path, time_offset_us)
 
 
+def _opencv_c2w(frames: list[dict]) -> np.ndarray:
+    """[N, 4, 4] camera-to-world with OpenCV axes from nerfstudio frames' transform_matrix
+    (4 x 4, or its top 3 x 4; OpenGL axes)."""
+    rows = []
+    for f in frames:
+        m = np.asarray(f["transform_matrix"], float)
+        if m.shape == (3, 4):
+            m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
+        if m.shape != (4, 4):
+            raise ValueError(f"a transform_matrix of shape {m.shape}, not 4 x 4")
+        rows.append(m @ _FLIP)
+    return np.array(rows).reshape(-1, 4, 4)
+
+
 def _from_transforms(path: Path) -> PoseSet:
     try:
         d = json.loads(path.read_text())
         frames = d["frames"]
         ts = np.array([int(f["timestamp_us"]) for f in frames], np.int64)
-        c2w = np.array([np.asarray(f["transform_matrix"], float) @ _FLIP for f in frames])
+        c2w = _opencv_c2w(frames)
     except (KeyError, ValueError, TypeError) as exc:
         raise EvhdrError(
             f"{path}: not a transforms.json with timestamp_us per frame ({exc})."
@@ -75,6 +89,56 @@ def _from_transforms(path: Path) -> PoseSet:
     return PoseSet(ts[order], c2w[order], cam, str(path), dr)
 
 
+@dataclass
+class Views:
+    """Camera poses to render, read from a file (``load_views``)."""
+
+    names: list[str]  # [V] unique, usable as file names
+    c2w: np.ndarray  # [V, 4, 4] camera-to-world, OpenCV axes, in the file's world frame
+    camera: Camera | None  # the file's intrinsics, where it carries them
+
+
+def load_views(path: str | Path) -> Views:
+    """Poses to render from a nerfstudio transforms.json (``timestamp_us`` per frame optional)
+    or a TUM file, in the file's order (a TUM file's: by time). A view is named by its
+    timestamp (microseconds) where every view has a distinct one, else by its place in the
+    file (view_0000, view_0001, ...). Each rotation must be one (orthonormal, determinant 1,
+    within 1e-3): a scaled or mirrored camera renders another image, so such a file is
+    refused in one sentence."""
+    path = Path(path)
+    if not path.exists():
+        raise EvhdrError(f"{path}: no such poses file.")
+    if path.suffix.lower() == ".json":
+        try:
+            d = json.loads(path.read_text())
+            frames = d["frames"]
+            c2w = _opencv_c2w(frames)
+            ts = [None if f.get("timestamp_us") is None else int(f["timestamp_us"]) for f in frames]
+            camera = load_camera(path) if "fl_x" in d else None
+        except (KeyError, ValueError, TypeError, AttributeError) as exc:
+            raise EvhdrError(
+                f"{path}: not a transforms.json of frames with a transform_matrix each (and "
+                f"an integer timestamp_us where one is given): {exc}."
+            ) from None
+    else:
+        poses = _from_tum(path, 0)
+        c2w, ts, camera = poses.c2w, list(poses.timestamps_us), None
+    if len(c2w) == 0:
+        raise EvhdrError(f"{path}: has no frames.")
+    for k, m in enumerate(c2w):
+        r = m[:3, :3]
+        if not (np.all(np.isfinite(m)) and np.allclose(r.T @ r, np.eye(3), atol=1e-3)) or (
+            np.linalg.det(r) < 0
+        ):
+            raise EvhdrError(
+                f"{path}: frame {k}'s rotation is not a rotation (scaled, sheared or "
+                "mirrored); give camera-to-world poses with orthonormal rotations."
+            )
+    named = all(t is not None for t in ts) and len(set(ts)) == len(ts)
+    names = [str(int(t)) for t in ts] if named else [f"view_{k:04d}" for k in range(len(c2w))]
+    return Views(names, c2w, camera)
+
+
 def _from_tum(path: Path, offset_us: int) -> PoseSet:
     try:
         rows = np.loadtxt(path, comments="#", ndmin=2)
@@ -84,7 +148,10 @@ def _from_tum(path: Path, offset_us: int) -> PoseSet:
         raise EvhdrError(f"{path}: a TUM trajectory has 8 columns, this has {rows.shape[1]}.")
     ts = np.round(rows[:, 0] * 1e6).astype(np.int64) + offset_us
     c2w = np.tile(np.eye(4), (len(rows), 1, 1))
-    c2w[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+    try:
+        c2w[:, :3, :3] = Rotation.from_quat(rows[:, 4:8]).as_matrix()
+    except ValueError as exc:  # a zero quaternion
+        raise EvhdrError(f"{path}: a pose's quaternion (qx qy qz qw) is not one: {exc}.") from None
     c2w[:, :3, 3] = rows[:, 1:4]
     order = np.argsort(ts)
     return PoseSet(ts[order], c2w[order], None, str(path))

@@ -43,16 +43,19 @@ def train_cmd(
 def render_cmd(
     run: Path = typer.Argument(..., help="run folder from `evhdr train`"),
     out: Path = typer.Option(..., "--out", help="output folder"),
-    views: str = typer.Option("train", "--views", help="train, test or path"),
+    views: str = typer.Option(
+        "train",
+        "--views",
+        help="train, test, path, or a poses file (transforms.json or TUM) in the run's frame",
+    ),
     exposure: list[str] = typer.Option([], "--exposure", help="LDR exposure(s), e.g. 1/30s"),
     scale: float = typer.Option(1.0, "--scale", help="render at this fraction of the size"),
 ) -> None:
     """Render HDR (EXR), LDR at any exposure (PNG), previews, a path video and the CRF."""
     from capture.units import parse_duration_us
-    from evhdr.export import load_run, render_views
+    from evhdr.export import check_views, load_run, render_views
 
-    if views not in ("train", "test", "path"):
-        raise EvhdrError(f"--views {views!r}: choose train, test or path.")
+    check_views(views)
     if not 0 < scale <= 4:
         raise EvhdrError(f"--scale {scale}: use a value in (0, 4].")
     exps = [parse_duration_us(e, "exposure") * 1e-6 for e in exposure]

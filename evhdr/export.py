@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 import torch
 
-from calibrate.poses import PoseSet
+from calibrate.camera import Camera
+from calibrate.poses import PoseSet, load_views
 from capture.errors import EvhdrError
 from capture.exr import write_exr
 from evhdr.config import TrainConfig
@@ -127,27 +128,49 @@ def preview(radiance: np.ndarray) -> np.ndarray:
     return (mu_law(np.clip(radiance / m, 0, 1)) * 255 + 0.5).astype(np.uint8)
 
 
-def view_poses(run: Run, views: str, n_path: int = 60) -> tuple[list[str], torch.Tensor]:
-    """Names and poses [V, 4, 4] of the views to render: train, test or a smooth path."""
+VIEWS = ("train", "test", "path")  # the run's own views; anything else names a poses file
+
+
+def view_poses(
+    run: Run, views: str, n_path: int = 60
+) -> tuple[list[str], torch.Tensor, Camera | None]:
+    """Names, poses [V, 4, 4] and a camera (None: the run's) of the views to render: train,
+    test, a smooth path, or those of a poses file (``calibrate.poses.load_views``: a
+    transforms.json, whose camera is used where it has one, or a TUM file), given in the run's
+    world frame, as the transforms.json that rendering writes has them."""
     data, cfg = run.data, run.cfg
     train = cfg.train_frames(data.n_frames)
-    if views == "train":
-        idx = train
-    elif views == "test":
-        idx = [i for i in range(data.n_frames) if i not in set(train)]
+    if views == "path":
+        ts = data.timestamps_us[train]
+        poses = PoseSet(ts, data.c2w[train].double().numpy())
+        times = np.linspace(ts[0], ts[-1], n_path).astype(np.int64)
+        names = [f"path_{k:04d}" for k in range(n_path)]
+        return names, torch.from_numpy(poses.at(times)).float(), None
+    if views in ("train", "test"):
+        idx = train if views == "train" else [i for i in range(data.n_frames) if i not in train]
         if not idx:
             raise EvhdrError(
                 "this run holds out no test views (holdout_every is 0); render "
                 "--views train or path."
             )
-    elif views == "path":
-        ts = data.timestamps_us[train]
-        poses = PoseSet(ts, data.c2w[train].double().numpy())
-        times = np.linspace(ts[0], ts[-1], n_path).astype(np.int64)
-        return [f"path_{k:04d}" for k in range(n_path)], torch.from_numpy(poses.at(times)).float()
-    else:
-        raise EvhdrError(f"--views {views!r}: choose train, test or path.")
-    return [str(int(data.timestamps_us[i])) for i in idx], data.c2w[idx]
+        return [str(int(data.timestamps_us[i])) for i in idx], data.c2w[idx], None
+    check_views(views)
+    v = load_views(views)
+    if v.camera is not None and v.camera.distorted:
+        raise EvhdrError(
+            f"{views}: its camera has lens distortion, and evhdr renders pinhole views; "
+            "set k1, k2, p1 and p2 to 0 or drop the camera to render at the run's."
+        )
+    return v.names, torch.from_numpy(v.c2w).float(), v.camera
+
+
+def check_views(views: str) -> None:
+    """EvhdrError in one sentence unless ``views`` is one of VIEWS or a file."""
+    if views not in VIEWS and not Path(views).is_file():
+        raise EvhdrError(
+            f"--views {views!r}: choose train, test or path, or give a poses file "
+            "(transforms.json or TUM) that exists."
+        )
 
 
 def render_views(
@@ -159,16 +182,21 @@ def render_views(
     video: bool = True,
     n_path: int = 60,
 ) -> dict:
-    """Render and write views; returns a summary. Exposures in seconds; none = each view's
-    recorded exposure (path views: the median)."""
+    """Render and write ``views`` (see ``view_poses``) at ``scale`` of their camera's size;
+    returns a summary. LDR exposures in seconds; none = the recording's median exposure. A
+    camera path (path, or a poses file of two views or more) also becomes a video."""
     out = Path(out)
+    data = run.data
+    names, poses, camera = view_poses(run, views, n_path)
+    if camera is None:
+        K = scale_intrinsics(data.K, scale)
+        w, h = int(round(data.width * scale)), int(round(data.height * scale))
+    else:
+        camera = camera.scaled(scale)
+        K, w, h = torch.from_numpy(camera.K).to(data.K.dtype), camera.width, camera.height
     for sub in ("hdr", "ldr", "preview"):
         (out / sub).mkdir(parents=True, exist_ok=True)
-    data = run.data
-    K = scale_intrinsics(data.K, scale)
-    w, h = int(round(data.width * scale)), int(round(data.height * scale))
-    names, poses = view_poses(run, views, n_path)
-    median_exp = float(data.exposure_s.median())
+    exps = list(exposures_s) or [float(data.exposure_s.median())]
     frames = []
     written = []
     for name, c2w in zip(names, poses, strict=True):
@@ -176,7 +204,6 @@ def render_views(
         rad = img["radiance"]
         write_exr(out / "hdr" / f"{name}.exr", rad)
         cv2.imwrite(str(out / "preview" / f"{name}.png"), preview(rad)[..., ::-1])
-        exps = list(exposures_s) or [median_exp]
         for e in exps:
             ldr = (np.clip(ldr_at(run.model, rad, e), 0, 1) * 255 + 0.5).astype(np.uint8)
             cv2.imwrite(str(out / "ldr" / f"{name}_{e * 1e6:.0f}us.png"), ldr[..., ::-1])
@@ -184,7 +211,7 @@ def render_views(
         written.append({"name": name, "c2w": c2w.numpy()})
     _write_transforms(out / "transforms.json", K, w, h, written)
     export_crf(run.model, out, data)
-    if video and views == "path":
+    if video and views not in ("train", "test") and len(frames) > 1:  # a camera path
         write_video(out / "path.mp4", frames)
     return {"views": len(names), "folder": str(out), "size": f"{w}x{h}"}
 

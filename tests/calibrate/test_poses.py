@@ -6,7 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 from calibrate.align import align_poses
-from calibrate.poses import load_poses
+from calibrate.poses import load_poses, load_views
 from capture.errors import EvhdrError
 from capture.sim.config import SimConfig
 from capture.sim.record import record_simulation
@@ -261,6 +261,52 @@ def test_tum_trajectory_with_offset(tmp_path):
     assert np.isclose(np.degrees(np.arccos(mid[0, 0])), 45, atol=1e-4)
     with pytest.raises(EvhdrError, match="outside the poses' range"):
         poses.at([3_000_000])
+
+
+def test_a_zero_quaternion_is_one_sentence(tmp_path):
+    p = tmp_path / "traj.txt"
+    p.write_text("1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 0\n")
+    with pytest.raises(EvhdrError, match="quaternion"):
+        load_poses(p)
+
+
+def _transforms(path: Path, mats: list, stamps: list | None = None, **camera) -> Path:
+    frames = [{"transform_matrix": m} for m in mats]
+    for f, t in zip(frames, stamps or [], strict=False):
+        f["timestamp_us"] = t
+    path.write_text(json.dumps({**camera, "frames": frames}))
+    return path
+
+
+def test_views_to_render_are_named_by_timestamp_else_by_place(tmp_path):
+    eye, moved = np.eye(4), np.eye(4)
+    moved[:3, 3] = [1.0, 2.0, 3.0]
+    by_time = load_views(_transforms(tmp_path / "a.json", [eye.tolist(), moved.tolist()], [5, 9]))
+    assert by_time.names == ["5", "9"] and by_time.camera is None
+    # nerfstudio's OpenGL axes come back as OpenCV's: y and z flipped, the position kept
+    assert np.allclose(by_time.c2w[1][:3, :3], np.diag([1.0, -1.0, -1.0]))
+    assert np.allclose(by_time.c2w[1][:3, 3], [1.0, 2.0, 3.0])
+    # no timestamps (or repeated ones): named by place; a 3 x 4 matrix is read as 4 x 4
+    cam = dict(fl_x=50.0, fl_y=50.0, cx=16.0, cy=12.0, w=32, h=24)
+    plain = load_views(_transforms(tmp_path / "b.json", [eye[:3].tolist()] * 3, **cam))
+    assert plain.names == ["view_0000", "view_0001", "view_0002"] and plain.c2w.shape == (3, 4, 4)
+    assert (plain.camera.width, plain.camera.height, plain.camera.fx) == (32, 24, 50.0)
+    same = load_views(_transforms(tmp_path / "c.json", [eye.tolist()] * 2, [7, 7]))
+    assert same.names == ["view_0000", "view_0001"]
+
+
+@pytest.mark.parametrize(
+    "matrix, stamps, says",
+    [
+        ((2 * np.eye(4)).tolist(), None, "frame 0's rotation is not a rotation"),
+        (np.diag([1.0, 1.0, -1.0, 1.0]).tolist(), None, "mirrored"),
+        (np.eye(4)[:2].tolist(), None, "transform_matrix"),
+        (np.eye(4).tolist(), ["soon"], "integer timestamp_us"),
+    ],
+)
+def test_views_file_that_cannot_be_rendered_is_one_sentence(tmp_path, matrix, stamps, says):
+    with pytest.raises(EvhdrError, match=says):
+        load_views(_transforms(tmp_path / "v.json", [matrix], stamps))
 
 
 def test_pycolmap_loaded_through_us_leaves_opencv_able_to_write_png(tmp_path):

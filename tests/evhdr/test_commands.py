@@ -1,5 +1,7 @@
 """`evhdr train / render / eval` on bad input: one line naming the thing and what to do."""
 
+import json
+
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -47,6 +49,31 @@ def test_render_without_a_run(tmp_path):
 def test_render_with_unknown_views(tmp_path, views):
     line = _run("render", tmp_path, "--out", tmp_path / "r", "--views", views)
     assert repr(views) in line and "train, test or path" in line
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        (dict(k1=-0.2), "lens distortion"),
+        (dict(scale=2.0), "not a rotation"),
+    ],
+)
+def test_render_at_a_poses_file_it_cannot_render(full_run, tmp_path, change, says):
+    _, run = full_run
+    ok = CliRunner().invoke(
+        app, ["render", str(run), "--out", str(tmp_path / "r"), "--scale", "0.5"]
+    )
+    assert ok.exit_code == 0, ok.output
+    views = json.loads((tmp_path / "r" / "transforms.json").read_text())
+    views["k1"] = change.get("k1", 0)
+    m = views["frames"][0]["transform_matrix"]
+    views["frames"][0]["transform_matrix"] = [
+        [change.get("scale", 1.0) * v for v in row[:3]] + row[3:] for row in m
+    ]
+    (tmp_path / "v.json").write_text(json.dumps(views))
+    line = _run("render", run, "--out", tmp_path / "again", "--views", tmp_path / "v.json")
+    assert says in line and "v.json" in line
+    assert not (tmp_path / "again").exists()
 
 
 def test_eval_against_a_folder_that_is_not_ground_truth(tmp_path):

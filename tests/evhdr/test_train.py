@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from capture.errors import EvhdrError
 from capture.exr import read_exr
@@ -185,6 +186,31 @@ def test_render_writes_exr_that_reads_back(full_run, tmp_path):
     assert (tmp_path / "r" / "crf.csv").exists() and (tmp_path / "r" / "crf.png").exists()
     path = render_views(run, tmp_path / "p", "path", scale=0.5)
     assert path["views"] == 60 and (tmp_path / "p" / "path.mp4").stat().st_size > 1000
+
+
+def test_render_at_the_poses_of_a_file(full_run, tmp_path):
+    """The transforms.json a render writes, given back as --views, renders the same views at
+    the camera it carries; a TUM file renders at the run's camera, as a path with its video."""
+    _, out = full_run
+    run = load_run(out)
+    render_views(run, tmp_path / "t", "train", scale=0.5)
+    again = render_views(run, tmp_path / "f", str(tmp_path / "t" / "transforms.json"))
+    assert again["size"] == "32x24"  # the file's camera, not the run's 64 x 48
+    for exr in (tmp_path / "t" / "hdr").glob("*.exr"):
+        assert np.array_equal(read_exr(exr), read_exr(tmp_path / "f" / "hdr" / exr.name))
+    c2w = run.data.c2w[:2].double().numpy()
+    quats = Rotation.from_matrix(c2w[:, :3, :3]).as_quat()
+    rows = [
+        f"{k + 1}.0 {' '.join(map(str, c2w[k, :3, 3]))} {' '.join(map(str, quats[k]))}"
+        for k in range(2)
+    ]
+    (tmp_path / "traj.txt").write_text("\n".join(rows) + "\n")
+    tum = render_views(run, tmp_path / "p", str(tmp_path / "traj.txt"))
+    assert tum["views"] == 2 and tum["size"] == "64x48"
+    direct = render_image(run.model, run.data.K, run.data.c2w[1], 64, 48)["radiance"]
+    got = read_exr(tmp_path / "p" / "hdr" / "2000000.exr")  # the second pose, at t = 2 s
+    assert np.allclose(got, direct, rtol=1e-4, atol=1e-6)  # float32 after the quaternions
+    assert (tmp_path / "p" / "path.mp4").stat().st_size > 1000
 
 
 def test_lr_follows_the_budget_that_runs_out_first():
