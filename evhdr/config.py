@@ -69,8 +69,9 @@ class TrainConfig(BaseModel):
         description="weigh each L_e sample by the inverse of how much event_share raised its "
         "chance to be drawn (train.draw_weights), so that L_e is a uniform draw's mean: the "
         "preference then places edges without tilting the fit towards larger changes. Off: +0.56 "
-        "dB mean at the quick size (session 29) but -1.21 dB on the default pipeline "
-        "(docs/settings.md)",
+        "dB mean at the quick size (session 29) but -1.21 dB on the default pipeline; with the "
+        "learned reading (session 79), which it lets move, +0.16 to +0.31 dB on three suite "
+        "recordings at 3000 steps and -0.33 on the default pipeline (docs/settings.md)",
     )
     iters: int = Field(2000, ge=1, description="optimisation steps")
     minutes: float | None = Field(
