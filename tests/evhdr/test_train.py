@@ -196,7 +196,9 @@ def test_render_at_the_poses_of_a_file(full_run, tmp_path):
     render_views(run, tmp_path / "t", "train", scale=0.5)
     again = render_views(run, tmp_path / "f", str(tmp_path / "t" / "transforms.json"))
     assert again["size"] == "32x24"  # the file's camera, not the run's 64 x 48
-    for exr in (tmp_path / "t" / "hdr").glob("*.exr"):
+    rendered = sorted((tmp_path / "t" / "hdr").glob("*.exr"))
+    assert again["views"] == len(rendered) > 1
+    for exr in rendered:
         assert np.array_equal(read_exr(exr), read_exr(tmp_path / "f" / "hdr" / exr.name))
     c2w = run.data.c2w[:2].double().numpy()
     quats = Rotation.from_matrix(c2w[:, :3, :3]).as_quat()
